@@ -1,15 +1,19 @@
 """Generator throughput per stage, peak memory and memory growth, for both renderers.
 
     python -m bench.render [--json] [--frames 200] [--blender-frames 10] [--renderers pyrender,blender]
-        [--image-scale 1.0] [--samples 16]
+        [--image-scale 1.0] [--samples 16] [--workers 1,2]
 
-Runs whole scenes of the IC-BIN preset in this process exactly as ``datagen.render`` does
-(sampling, physics, render, ground truth, BOP + EXR writing) into a temporary folder, and reports
-ms per frame by stage, complete frames/s, peak resident memory and the growth of resident
-memory between the end of the first scene and the end of the run.
+Runs whole scenes of the IC-BIN preset exactly as ``datagen.render`` does (sampling, physics,
+render, ground truth, BOP + EXR writing) into a temporary folder, and reports ms per frame by
+stage, complete frames/s, peak resident memory and the growth of resident memory between the
+end of the first scene and the end of the run. With 1 worker everything runs in this process;
+with K > 1, scenes go to K spawned worker processes as ``datagen.render --workers K`` does
+(frames/s from the first scene handed out to the last one collected, after every worker has
+started; stage times and memory are then summed / taken over the workers' reports).
 """
 from __future__ import annotations
 
+import multiprocessing as mp
 import resource
 import tempfile
 import time
@@ -24,7 +28,49 @@ def rss_mb() -> float:
         return int(f.read().split()[1]) * resource.getpagesize() / 2 ** 20
 
 
-def run(renderer: str, frames: int, frames_per_scene: int, image_scale: float, options: dict) -> dict:
+def _started(_: int) -> int:
+    time.sleep(0.5)          # long enough for every worker to pick up one of these
+    return 0
+
+
+def _scene_in_worker(scene_id: int) -> dict:
+    stats = gen.render_scene(scene_id)
+    stats["rss_mb"] = rss_mb()
+    stats["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return stats
+
+
+def run_pool(renderer: str, frames: int, frames_per_scene: int, image_scale: float, options: dict,
+             workers: int) -> dict:
+    out = Path(tempfile.mkdtemp(prefix=f"bench_render_{renderer}_"))
+    source = gen.open_dataset("icbin")
+    camera = gen.scaled_camera(source.preset.camera, image_scale)
+    gen.prepare_dataset_dir(source, out / "icbin", camera, None, 0)
+    job = gen.Job("icbin", None, str(out), "train_pbr", 0, frames_per_scene, renderer, options, image_scale)
+    n_scenes = -(-frames // frames_per_scene)
+    totals = {"sample": 0.0, "physics": 0.0, "render": 0.0, "gt": 0.0, "write": 0.0}
+    done, peak = 0, 0.0
+    with mp.get_context("spawn").Pool(workers, initializer=gen._init_worker, initargs=(job,)) as pool:
+        pool.map(_started, range(workers), chunksize=1)
+        t0 = time.perf_counter()
+        for stats in pool.imap_unordered(_scene_in_worker, range(n_scenes)):
+            done += stats["frames"]
+            peak = max(peak, stats["peak_rss_mb"])
+            for k, v in stats["timings"].items():
+                totals[k] += v
+        wall = time.perf_counter() - t0
+    row = {"renderer": renderer, "workers": workers, "frames": done, "scenes": n_scenes,
+           "size": f"{camera.width}x{camera.height}", "frames_per_s": done / wall}
+    row.update({f"{k}_ms": 1000 * v / done for k, v in totals.items()})
+    row["peak_rss_mb"] = peak
+    row["rss_growth_mb"] = float("nan")
+    return row
+
+
+def run(renderer: str, frames: int, frames_per_scene: int, image_scale: float, options: dict,
+        workers: int = 1) -> dict:
+    if workers > 1:
+        return run_pool(renderer, frames, frames_per_scene, image_scale, options, workers)
     out = Path(tempfile.mkdtemp(prefix=f"bench_render_{renderer}_"))
     source = gen.open_dataset("icbin")
     camera = gen.scaled_camera(source.preset.camera, image_scale)
@@ -46,7 +92,7 @@ def run(renderer: str, frames: int, frames_per_scene: int, image_scale: float, o
             rss_first = rss_mb()
     wall = time.perf_counter() - t0
     gen._STATE["renderer"].close()
-    row = {"renderer": renderer, "frames": done, "scenes": scene_id,
+    row = {"renderer": renderer, "workers": 1, "frames": done, "scenes": scene_id,
            "size": f"{camera.width}x{camera.height}", "frames_per_s": done / wall}
     row.update({f"{k}_ms": 1000 * v / done for k, v in totals.items()})
     row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -62,14 +108,16 @@ def main() -> None:
     ap.add_argument("--frames-per-scene", type=int, default=25, help="the IC-BIN recipe's 25 (default)")
     ap.add_argument("--image-scale", type=float, default=1.0)
     ap.add_argument("--samples", type=int, default=16, help="Cycles samples (blender)")
+    ap.add_argument("--workers", default="1", help="comma-separated worker counts to run (default 1; e.g. 1,2)")
     args = ap.parse_args()
     rows = []
     for r in args.renderers.split(","):
-        opts = {"samples": args.samples} if r == "blender" else {}
-        n = args.frames if r == "pyrender" else args.blender_frames
-        rows.append(run(r, n, args.frames_per_scene, args.image_scale, opts))
-    emit("datagen per-frame cost (IC-BIN preset)",
-         ["renderer", "size", "frames", "scenes", "frames_per_s", "sample_ms", "physics_ms", "render_ms", "gt_ms",
+        for k in (int(w) for w in args.workers.split(",")):
+            opts = {"samples": args.samples} if r == "blender" else {}
+            n = args.frames if r == "pyrender" else args.blender_frames
+            rows.append(run(r, n, args.frames_per_scene, args.image_scale, opts, k))
+    emit("datagen per-frame cost (IC-BIN preset; stage ms summed over workers)",
+         ["renderer", "workers", "size", "frames", "scenes", "frames_per_s", "sample_ms", "physics_ms", "render_ms", "gt_ms",
           "write_ms", "peak_rss_mb", "rss_growth_mb"], rows, args.json)
 
 

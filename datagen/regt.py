@@ -13,6 +13,8 @@ import argparse
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
+
 from datagen.writer import is_complete
 from dltpose.bop import layout
 from dltpose.bop.camera import load_scene_camera
@@ -35,7 +37,7 @@ def regt_scene(scene: Path, keypoints: dict, infos: dict) -> int:
         missing = {p.obj_id for p in poses} - set(keypoints)
         if missing:
             raise BopFormatError(path, None, f"no keypoints for objects {sorted(missing)}")
-        maps = frame_maps(g.depth_mm, g.instance, cams[im_id].K, poses, keypoints, infos)
+        maps = frame_maps(g.depth_mm, g.instance, cams[im_id].K, poses, keypoints, infos, dtype=np.float32)
         write_gt_exr(path, GtFrame(g.depth_mm, g.instance, maps["radial"], g.nocs))
     return len(gts)
 

@@ -118,7 +118,7 @@ class SceneWriter:
         # scene_gt index + 1: the EXR's instance channel keeps those and zeroes everything else.
         instance = np.where((idx >= 1) & (idx <= len(targets)), idx, 0).astype(np.uint32)
         t0 = time.perf_counter()
-        maps = frame_maps(depth, instance, K, poses, self.keypoints, self.infos)
+        maps = frame_maps(depth, instance, K, poses, self.keypoints, self.infos, dtype=np.float32)
         t1 = time.perf_counter()
         self.timings["gt"] += t1 - t0
         self._wait()                                   # bound the work in flight to one frame

@@ -93,20 +93,21 @@ def nocs_map(depth_mm: np.ndarray, mask: np.ndarray, K: np.ndarray, R: np.ndarra
 
 
 def frame_maps(depth_mm: np.ndarray, instance: np.ndarray, K: np.ndarray, poses: Sequence,
-               keypoints: dict[int, np.ndarray], infos: dict[int, ModelInfo]) -> dict[str, np.ndarray]:
+               keypoints: dict[int, np.ndarray], infos: dict[int, ModelInfo], dtype=np.float64) -> dict[str, np.ndarray]:
     """All ground-truth maps of one frame.
 
     ``instance`` (H, W) holds, per pixel, the index into ``poses`` + 1 (0 = background);
     ``poses`` are objects with ``obj_id``, ``R``, ``t_mm`` (e.g. :class:`dltpose.bop.GtPose`);
-    ``keypoints[obj_id]`` (N_k, 3) mm, the same N_k for every object. Returns float64 maps
-    ``"radial"`` (H, W, N_k) mm and ``"nocs"`` (H, W, 3), 0 on background and where depth is 0.
+    ``keypoints[obj_id]`` (N_k, 3) mm, the same N_k for every object. Returns maps of ``dtype``
+    ``"radial"`` (H, W, N_k) mm and ``"nocs"`` (H, W, 3), 0 on background and where depth is 0;
+    values are computed in float64 whatever ``dtype`` (float32 is what the EXR stores).
     """
     H, W = np.shape(depth_mm)
     nk = {len(np.asarray(k)) for k in keypoints.values()}
     if len(nk) != 1:
         raise ValueError(f"every object needs the same number of keypoints, got {sorted(nk)}")
-    radial = np.zeros((H, W, nk.pop()), dtype=np.float64)
-    nocs_out = np.zeros((H, W, 3), dtype=np.float64)
+    radial = np.zeros((H, W, nk.pop()), dtype=dtype)
+    nocs_out = np.zeros((H, W, 3), dtype=dtype)
     inst = np.asarray(instance)
     # One pass over the object pixels, grouped by instance, instead of one full-image mask each.
     rows, cols = np.nonzero(inst)

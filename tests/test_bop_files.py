@@ -154,6 +154,30 @@ def test_mask_and_rgb_round_trip(tmp_path, rng):
     assert np.abs(bop.read_rgb(tmp_path / "rgb.jpg").astype(int) - smooth).max() <= 3
 
 
+def test_mask_png_encoder_is_standard_png(rng):
+    """The spliced-stream mask encoder gives PNGs that libpng (OpenCV) and zlib decode to the
+    exact mask, for masks touching the first/last rows, single pixels, empty and full ones."""
+    import zlib
+    from dltpose.bop.images import encode_mask_png
+    H, W = 37, 53
+    cases = [np.zeros((H, W), bool), np.ones((H, W), bool), rng.random((H, W)) > 0.7]
+    for r, c in [(0, 0), (H - 1, W - 1), (0, W - 1), (H // 2, 3)]:
+        m = np.zeros((H, W), bool)
+        m[r, c] = True
+        cases.append(m)
+    band = np.zeros((H, W), bool)
+    band[10:20, 5:40] = True
+    cases.append(band)
+    for m in cases:
+        data = encode_mask_png(m)
+        dec = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+        assert dec is not None and dec.dtype == np.uint8 and dec.shape == (H, W)
+        assert np.array_equal(dec, np.where(m, 255, 0))
+        idat_len = int.from_bytes(data[33:37], "big")
+        raw = zlib.decompress(data[41:41 + idat_len])          # checks the Adler-32 too
+        assert len(raw) == H * (W + 1)
+
+
 def _tetra() -> Mesh:
     v = np.array([[0.0, 0.0, 0.0], [100.0, 0.0, 0.0], [0.0, 100.0, 0.0], [0.0, 0.0, 100.0]])
     f = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
