@@ -15,11 +15,12 @@ cd "$(dirname "${BASH_SOURCE[0]}")"
 ROOT=$(pwd)
 VENV="$ROOT/.venv"
 STAMP="$VENV/.dltpose-installed"
-SETUP_VERSION=1   # bump to force a reinstall when this script's install steps change
+SETUP_VERSION=2   # bump to force a reinstall when this script's install steps change
 
-# EGL/Mesa for pyrender's offscreen rendering; X client libraries that the bpy wheel links against.
-DEB_PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libgl1 libx11-6 libxrender1 libxfixes3 libxi6
-              libxkbcommon0 libsm6)
+# EGL/Mesa for pyrender's offscreen rendering (OSMesa as the fallback); X client libraries that the
+# bpy wheel links against.
+DEB_PACKAGES=(libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libgl1 libosmesa6 libx11-6 libxrender1 libxfixes3
+              libxi6 libxkbcommon0 libsm6)
 
 say() { echo "[dev.sh] $*" >&2; }
 
@@ -84,6 +85,12 @@ setup() {
   if ! "$VENV/bin/python" -m pip install --disable-pip-version-check -q -e ".[test]" 2>&1 \
       | { grep -v "^WARNING: Location .* is ignored" || true; }; then
     say "pip install failed (see above); fix the cause and rerun"; exit 1
+  fi
+  # OSMesa (the fallback offscreen GL) needs PyOpenGL >= 3.1.10 but pyrender pins 3.1.0: keep the
+  # newer one apart; datagen puts it first on sys.path only when PYOPENGL_PLATFORM=osmesa.
+  if ! "$VENV/bin/python" -m pip install --disable-pip-version-check -q --no-deps --upgrade \
+      --target "$VENV/gl-osmesa" "PyOpenGL==3.1.10" 2>&1 | { grep -v "^WARNING: Location .* is ignored" || true; }; then
+    say "pip install of PyOpenGL for OSMesa failed (see above)"; exit 1
   fi
   echo "$want" > "$STAMP"
   say "environment ready"

@@ -165,6 +165,19 @@ def _render_scene_in_pool(scene_id: int) -> dict:
 
 # --- driver -------------------------------------------------------------------------------------
 
+def select_gl(choice: str | None) -> str:
+    """Fix the offscreen GL platform for this process and its workers (they inherit the
+    environment) before anything imports OpenGL, and say which one is in use."""
+    from datagen.render_pyrender import select_platform
+    try:
+        gl = select_platform(choice)
+    except (RuntimeError, ValueError) as exc:
+        raise DltposeError(f"--gl / PYOPENGL_PLATFORM: {exc}") from None
+    import importlib.metadata
+    note(f"offscreen GL: {gl} (PyOpenGL {importlib.metadata.version('PyOpenGL')})")
+    return gl
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from tqdm import tqdm
 
@@ -187,12 +200,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--denoise", choices=("none", "fast", "accurate"), default="none", help="OpenImageDenoise (blender)")
     ap.add_argument("--image-scale", type=float, default=1.0, help="scale the camera's image size (e.g. 0.5 for quick data)")
     ap.add_argument("--keypoints", type=Path, help="folder of obj_OBJID.json keypoints to use (default: computed)")
+    ap.add_argument("--gl", choices=("egl", "osmesa"),
+                    help="offscreen OpenGL for pyrender and the ground-truth passes (default: $PYOPENGL_PLATFORM, "
+                         "else egl; osmesa is the fallback for machines without EGL)")
     args = ap.parse_args(argv)
     if args.scenes < 1 or args.frames_per_scene < 1 or args.workers < 1:
         ap.error("--scenes, --frames-per-scene and --workers must be >= 1")
     if not 0.05 <= args.image_scale <= 4:
         ap.error("--image-scale must be within [0.05, 4]")
     shard_i, shard_n = parse_shard(args.shard)
+    select_gl(args.gl)
     source = open_dataset(args.dataset, args.bop_path)
     camera = scaled_camera(source.preset.camera, args.image_scale)
     out = args.out / source.name

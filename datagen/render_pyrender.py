@@ -91,9 +91,13 @@ buffers of meshes and textures the new scene does not use are freed on its first
 stays flat over many scenes.
 
 Platform: ``platform="egl"`` (default, with ``EGL_PLATFORM=surfaceless``) or ``"osmesa"``
-(fallback: needs libosmesa6 and PyOpenGL >= 3.1.10 installed after pyrender). Without the option
-``PYOPENGL_PLATFORM`` decides (set to egl when unset, before pyrender is imported); the platform in
-use is the ``platform`` attribute.
+(fallback for machines without EGL). Without the option ``PYOPENGL_PLATFORM`` decides (set to egl
+when unset, before pyrender is imported); the platform in use is the ``platform`` attribute.
+OSMesa needs libOSMesa (Debian: libosmesa6) and PyOpenGL >= 3.1.10, while pyrender pins 3.1.0
+(whose OSMesa binding fails): ``./dev.sh setup`` installs 3.1.10 on its own into
+``.venv/gl-osmesa`` (:data:`OSMESA_PYOPENGL_DIR`), which :func:`select_platform` puts first on
+``sys.path`` when osmesa is chosen, so the EGL path keeps pyrender's pin. Both give the same
+bytes (measured: identical depth, instance ids and RGB on IC-BIN frames).
 """
 from __future__ import annotations
 
@@ -115,6 +119,8 @@ from dltpose.bop.models import load_model
 from dltpose.bop.ply import Mesh
 
 PLATFORMS = ("egl", "osmesa")
+OSMESA_PYOPENGL_DIR = Path(sys.prefix) / "gl-osmesa"     # PyOpenGL >= 3.1.10 for OSMesa, see above
+OSMESA_MIN_PYOPENGL = (3, 1, 10)
 GL_FROM_CV = np.diag([1.0, -1.0, -1.0, 1.0])      # OpenCV camera frame -> OpenGL camera frame
 MM2_PER_M2 = 1e6
 ATLAS_MAX_HEIGHT = 4096
@@ -1319,6 +1325,36 @@ def select_platform(platform: str | None = None) -> str:
         os.environ["PYOPENGL_PLATFORM"] = platform
     else:
         platform = os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+        if platform not in PLATFORMS:
+            raise ValueError(f"PYOPENGL_PLATFORM={platform!r} is not supported; use one of {', '.join(PLATFORMS)}")
     if platform == "egl":
         os.environ.setdefault("EGL_PLATFORM", "surfaceless")
+    elif "OpenGL" not in sys.modules:
+        _use_osmesa_pyopengl()
     return platform
+
+
+def _pyopengl_version() -> tuple[int, ...]:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return tuple(int(x) for x in version("PyOpenGL").split(".")[:3] if x.isdigit())
+    except PackageNotFoundError:
+        return ()
+
+
+def _use_osmesa_pyopengl() -> None:
+    """Make ``import OpenGL`` find a PyOpenGL that works with OSMesa, or fail with the fix."""
+    import ctypes.util
+    if ctypes.util.find_library("OSMesa") is None:
+        raise RuntimeError("PYOPENGL_PLATFORM=osmesa needs the OSMesa library (Debian/Ubuntu: apt install "
+                           "libosmesa6; ./dev.sh setup installs it)")
+    if _pyopengl_version() >= OSMESA_MIN_PYOPENGL:
+        return
+    if (OSMESA_PYOPENGL_DIR / "OpenGL").is_dir():
+        sys.path.insert(0, str(OSMESA_PYOPENGL_DIR))
+        os.environ["PYTHONPATH"] = os.pathsep.join(filter(None, [str(OSMESA_PYOPENGL_DIR), os.environ.get("PYTHONPATH")]))
+        if _pyopengl_version() >= OSMESA_MIN_PYOPENGL:
+            return
+    raise RuntimeError(f"PYOPENGL_PLATFORM=osmesa needs PyOpenGL >= 3.1.10 (pyrender pins 3.1.0, whose OSMesa "
+                       f"binding fails): ./dev.sh setup installs it into {OSMESA_PYOPENGL_DIR}, or run "
+                       f"pip install --no-deps --target {OSMESA_PYOPENGL_DIR} PyOpenGL==3.1.10")

@@ -122,6 +122,16 @@ def test_same_bytes_across_shards_and_workers(run_a, tmp_path):
     assert digest(tmp_path / "w") == digest(run_a)
 
 
+def test_osmesa_fallback_gives_the_same_bytes_as_egl(run_a, tmp_path):
+    """OSMesa (with the PyOpenGL that dev.sh keeps apart from pyrender's pin) is a drop-in for
+    EGL: the run says which GL it uses and writes exactly the same files."""
+    r = render(tmp_path / "o", "--gl", "osmesa")
+    assert "offscreen GL: osmesa (PyOpenGL 3.1.10)" in r.stderr
+    assert digest(tmp_path / "o") == digest(run_a)
+    r = run_module("datagen.render", *ARGS, "--out", str(tmp_path / "x"), env={"PYOPENGL_PLATFORM": "glx9"})
+    assert r.returncode == 2 and "PYOPENGL_PLATFORM" in r.stderr and "Traceback" not in r.stderr
+
+
 def test_resume_after_kill_gives_the_same_result(run_a, tmp_path):
     out = tmp_path / "k"
     env = dict(os.environ)
