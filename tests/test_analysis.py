@@ -34,7 +34,7 @@ def test_symmetries_make_the_twin_pose_correct(rng):
     pts = sample_surface(cup, 2000, seed=0)
     info = ModelInfo(100.0, np.zeros(3), np.ones(3), symmetries_continuous=[ContinuousSymmetry(np.array([0, 0, 1.0]), np.zeros(3))])
     syms = symmetry_transforms(info)
-    assert len(syms) == 100 and np.allclose(syms[0], np.eye(4))
+    assert len(syms) == 315 and np.allclose(syms[0], np.eye(4))   # BOP: ceil(pi / 0.01) steps, i = 0 first
     R = random_rotations(rng, 1)[0]
     t = np.array([0, 0, 800.0])
     Rz = syms[37][:3, :3]                                 # a rotation about the cup's axis

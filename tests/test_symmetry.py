@@ -186,7 +186,7 @@ def test_detected_symmetries_expand_as_bop_does_into_transforms_that_all_fit(pos
     info = compute_model_info(mesh)
     info.symmetries_discrete, info.symmetries_continuous = sym.discrete, sym.continuous
     transforms = symmetry_transforms(info, max_sym_disc_step=0.125)
-    assert len(transforms) == 16                          # (identity + flip) x 8 rotations
+    assert len(transforms) == 52                          # (identity + flip) x ceil(pi / 0.125) rotations
     for T in transforms:
         assert_maps_onto_itself(mesh, T)
 

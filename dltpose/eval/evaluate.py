@@ -1,0 +1,277 @@
+"""Evaluate a BOP'19 results CSV against a BOP-layout split: errors per (estimate, GT) pair, then
+:func:`dltpose.eval.scoring.score_all`.
+
+Data (all BOP layout, mm): ``ROOT/DATASET/SPLIT/SCENE/{scene_gt,scene_gt_info,scene_camera}.json``
+and ``depth/IMID.png`` (the test depth, for VSD), models from ``ROOT/DATASET/models_eval`` when the
+dataset has it, else ``ROOT/DATASET/models`` (with their ``models_info.json``: diameters and
+symmetries). A folder written by ``datagen.render --out ROOT`` is such a root.
+
+Work is split by image: each image's estimates kept by :func:`select_estimates` are scored
+against every GT instance of the same object in it. Each pose is rendered once per image (the
+estimate's and each GT's distance image, lazily and only where VSD's sphere-projection test
+needs it) and reused for all taus and all pairs, and MSSD / MSPD are vectorised over the
+object's symmetries. Images go to ``workers`` processes; the result does not depend on how many.
+"""
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from dltpose.bop import layout
+from dltpose.bop.camera import load_camera, load_scene_camera
+from dltpose.bop.images import read_depth
+from dltpose.bop.models import load_model
+from dltpose.bop.models_info import ModelInfo, load_models_info
+from dltpose.bop.results import PoseEstimate, load_results
+from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
+from dltpose.bop.targets import Target, load_targets
+from dltpose.errors import BopFormatError, DatasetNotFoundError
+from dltpose.eval import errors as E
+from dltpose.eval.depth_render import DepthRenderer
+from dltpose.eval.scoring import EstimateErrors, gt_entries, score_all, select_estimates, targets_from_gt
+
+TARGETS_FILE = "test_targets_bop19.json"
+TIMING_KEYS = ("load", "render", "vsd", "mssd", "mspd", "add", "adi")
+
+
+@dataclass
+class ImageTask:
+    """One image's work: its kept estimates and its GT instances (poses model -> camera, mm)."""
+    scene_id: int
+    im_id: int
+    depth_path: str
+    depth_scale: float
+    K: np.ndarray
+    estimates: list[tuple[int, PoseEstimate]]
+    gts: list[tuple[int, int, np.ndarray, np.ndarray]]    # (gt_id, obj_id, R, t_mm)
+
+
+@dataclass
+class ObjectModel:
+    """What the errors need of one object: ``pts`` (N, 3) mm (the model's vertices), its
+    symmetry transforms (S, 4, 4), diameter mm, and a depth renderer of its mesh."""
+    pts: np.ndarray
+    syms: np.ndarray
+    diameter_mm: float
+    renderer: DepthRenderer
+
+
+@dataclass
+class Evaluation:
+    """Everything :func:`evaluate` found: the scores (JSON-ready) and the run's facts."""
+    scores: dict
+    meta: dict
+    timings_s: dict = field(default_factory=dict)
+
+
+def models_folder(dataset_dir: Path) -> Path:
+    """``models_eval`` when the dataset has it (BOP's evaluation meshes), else ``models``."""
+    d = dataset_dir / "models_eval"
+    return d if (d / "models_info.json").is_file() or any(d.glob("obj_*.ply")) else dataset_dir / "models"
+
+
+def load_object_models(models_dir: Path, infos: dict[int, ModelInfo], obj_ids: Iterable[int]) -> dict[int, ObjectModel]:
+    out = {}
+    for obj_id in sorted(set(obj_ids)):
+        if obj_id not in infos:
+            raise BopFormatError(models_dir / "models_info.json", f"'{obj_id}'", "no entry for an object that is evaluated")
+        mesh = load_model(layout.model_path(models_dir, obj_id))
+        out[obj_id] = ObjectModel(np.asarray(mesh.vertices, dtype=np.float64), E.symmetry_transforms(infos[obj_id]),
+                                  float(infos[obj_id].diameter_mm), DepthRenderer(mesh.vertices, mesh.faces))
+    return out
+
+
+# --- per image (runs in workers) ----------------------------------------------------------------
+
+_WORKER: dict = {}
+
+
+def _init_worker(models_dir: str, infos: dict[int, ModelInfo], obj_ids: list[int], delta_mm: float,
+                 taus: Sequence[float]) -> None:
+    _WORKER.update(models=load_object_models(Path(models_dir), infos, obj_ids), delta_mm=float(delta_mm),
+                   taus=np.asarray(taus, dtype=np.float64))
+
+
+def image_errors(task: ImageTask) -> tuple[list[EstimateErrors], dict[str, float], int]:
+    """Errors of the task's estimates w.r.t. the GTs of their object; returns them, the seconds
+    spent per kind of work, and the image width in px."""
+    models, delta, taus = _WORKER["models"], _WORKER["delta_mm"], _WORKER["taus"]
+    tm = dict.fromkeys(TIMING_KEYS, 0.0)
+    t0 = time.perf_counter()
+    depth = read_depth(task.depth_path, task.depth_scale)
+    H, W = depth.shape
+    dist_test = E.depth_to_dist(depth, task.K)
+    tm["load"] += time.perf_counter() - t0
+    rendered: dict = {}
+
+    def dist_of(key, obj_id: int, R: np.ndarray, t: np.ndarray):
+        def get() -> np.ndarray:
+            if key not in rendered:
+                t1 = time.perf_counter()
+                rendered[key] = E.render_dist(models[obj_id].renderer, R, t, task.K, W, H)
+                tm["render"] += time.perf_counter() - t1
+            return rendered[key]
+        return get
+
+    out = []
+    for est_id, e in task.estimates:
+        m = models[e.obj_id]
+        gts = [g for g in task.gts if g[1] == e.obj_id]
+        G = len(gts)
+        vsd = np.ones((G, len(taus)))
+        mssd, mspd, add, adi = (np.full(G, math.inf) for _ in range(4))
+        d_est = dist_of(("est", est_id), e.obj_id, e.R, e.t_mm)
+        for j, (gt_id, obj_id, R_g, t_g) in enumerate(gts):
+            t1 = time.perf_counter()
+            vsd[j] = E.vsd_bop(e.t_mm, t_g, m.diameter_mm, d_est, dist_of(("gt", gt_id), obj_id, R_g, t_g),
+                               dist_test, delta, taus)
+            t2 = time.perf_counter()
+            mssd[j] = E.mssd_bop(e.R, e.t_mm, R_g, t_g, m.pts, m.syms, m.diameter_mm)
+            t3 = time.perf_counter()
+            mspd[j] = E.mspd(e.R, e.t_mm, R_g, t_g, task.K, m.pts, m.syms)
+            t4 = time.perf_counter()
+            add[j] = E.add_bop(e.R, e.t_mm, R_g, t_g, m.pts, m.diameter_mm)
+            t5 = time.perf_counter()
+            adi[j] = E.adi_bop(e.R, e.t_mm, R_g, t_g, m.pts, m.diameter_mm)
+            t6 = time.perf_counter()
+            tm["vsd"] += t2 - t1
+            tm["mssd"] += t3 - t2
+            tm["mspd"] += t4 - t3
+            tm["add"] += t5 - t4
+            tm["adi"] += t6 - t5
+        out.append(EstimateErrors(task.scene_id, task.im_id, e.obj_id, est_id, float(e.score),
+                                  np.array([g[0] for g in gts], dtype=np.int64), vsd, mssd, mspd, add, adi))
+    tm["vsd"] -= tm["render"]          # rendering happens inside the VSD calls: count it once, apart
+    return out, tm, W
+
+
+# --- driver -------------------------------------------------------------------------------------
+
+def average_time_per_image(estimates: Sequence[PoseEstimate]) -> float:
+    """Mean over images of the CSV's per-image time (s); -1 when any image has no time (< 0)."""
+    times: dict[tuple[int, int], float] = {}
+    for e in estimates:
+        times[(e.scene_id, e.im_id)] = float(e.time_s)
+    if not times or min(times.values()) < 0:
+        return -1.0
+    return float(np.mean(list(times.values())))
+
+
+def evaluate(results_path: str | Path, dataset_dir: str | Path, split: str = "test", *,
+             targets_path: str | Path | None = None, workers: int = 1, delta_mm: float | None = None,
+             progress: bool = True) -> Evaluation:
+    """Score a BOP'19 results CSV against ``dataset_dir/split`` (see the module docstring).
+
+    Targets: ``targets_path``, else ``dataset_dir/test_targets_bop19.json`` for a split named
+    ``test`` that has one, else every object with an instance of visib_fract >= 0.1 in each
+    image (:func:`targets_from_gt`). ``delta_mm``: VSD's tolerance (default by dataset name:
+    15 mm, 5 for ITODD)."""
+    from tqdm import tqdm
+
+    t_start = time.perf_counter()
+    dataset_dir, results_path = Path(dataset_dir), Path(results_path)
+    split_dir = dataset_dir / split
+    if not split_dir.is_dir():
+        raise DatasetNotFoundError(f"{split_dir} not found: expected the split {split!r} of {dataset_dir.name} "
+                                   f"in the BOP layout (DATASET/SPLIT/SCENE_ID/...)")
+    models_dir = models_folder(dataset_dir)
+    infos = load_models_info(models_dir / "models_info.json")
+    estimates = load_results(results_path, known_obj_ids=infos.keys())
+
+    if targets_path is None and split == "test" and (dataset_dir / TARGETS_FILE).is_file():
+        targets_path = dataset_dir / TARGETS_FILE
+    scene_ids = layout.scene_ids(split_dir)
+    if targets_path is not None:
+        targets = load_targets(targets_path)
+        scene_ids = sorted({t.scene_id for t in targets})
+    gt, gt_info, cams = {}, {}, {}
+    for sid in scene_ids:
+        sdir = layout.scene_dir(split_dir, sid)
+        if not sdir.is_dir():
+            raise DatasetNotFoundError(f"{sdir} not found: the targets name scene {sid} of split {split!r}")
+        gt[sid] = load_scene_gt(layout.scene_gt_path(sdir))
+        gt_info[sid] = load_scene_gt_info(layout.scene_gt_info_path(sdir))
+        cams[sid] = load_scene_camera(layout.scene_camera_path(sdir))
+    if targets_path is None:
+        targets = targets_from_gt(gt, gt_info)
+    _check_targets(targets, infos, targets_path)
+    gts = gt_entries(gt, gt_info, targets)
+    kept = select_estimates(estimates, targets)
+
+    by_image: dict[tuple[int, int], list[tuple[int, PoseEstimate]]] = {}
+    for est_id, e in kept:
+        by_image.setdefault((e.scene_id, e.im_id), []).append((est_id, e))
+    tasks = []
+    for (sid, im), ests in sorted(by_image.items()):
+        cam = cams[sid].get(im)
+        if cam is None:
+            raise BopFormatError(layout.scene_camera_path(layout.scene_dir(split_dir, sid)), f"'{im}'",
+                                 "no camera for an image that has targets")
+        poses = [(g, p.obj_id, p.R, p.t_mm) for g, p in enumerate(gt[sid][im])]
+        tasks.append(ImageTask(sid, im, str(layout.depth_path(layout.scene_dir(split_dir, sid), im)),
+                               float(cam.depth_scale), np.asarray(cam.K, dtype=np.float64), ests, poses))
+    obj_ids = sorted({e.obj_id for _, e in kept})
+    delta = E.vsd_delta_mm(dataset_dir.name) if delta_mm is None else float(delta_mm)
+    init = (str(models_dir), infos, obj_ids, delta, E.VSD_TAUS)
+
+    errs: list[EstimateErrors] = []
+    widths: dict[tuple[int, int], int] = {}
+    timings = dict.fromkeys(TIMING_KEYS, 0.0)
+    bar = tqdm(total=len(tasks), unit="image", desc="eval", file=sys.stderr, disable=None if progress else True)
+
+    def collect(task: ImageTask, res) -> None:
+        out, tm, width = res
+        errs.extend(out)
+        widths[(task.scene_id, task.im_id)] = width
+        for k, v in tm.items():
+            timings[k] += v
+        bar.update(1)
+
+    try:
+        if workers <= 1 or len(tasks) <= 1:
+            _init_worker(*init)
+            for task in tasks:
+                collect(task, image_errors(task))
+        else:
+            with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=init) as pool:
+                for task, res in zip(tasks, pool.imap(image_errors, tasks, chunksize=1)):
+                    collect(task, res)
+    finally:
+        bar.close()
+
+    default_width = _default_width(dataset_dir, widths)
+    for g in gts:
+        widths.setdefault((g.scene_id, g.im_id), default_width)
+    symmetric = {i for i, info in infos.items() if info.is_symmetric}
+    scores = score_all(gts, errs, {i: infos[i].diameter_mm for i in infos}, widths, symmetric)
+    meta = {"results": str(results_path), "dataset": dataset_dir.name, "split": split,
+            "dataset_dir": str(dataset_dir), "models": str(models_dir),
+            "targets": str(targets_path) if targets_path else "enumerated from scene_gt_info (visib_fract >= 0.1)",
+            "n_images": len({(t.scene_id, t.im_id) for t in targets}), "n_estimates_in_file": len(estimates),
+            "n_estimates_evaluated": len(kept), "vsd_delta_mm": delta, "vsd_taus": [float(x) for x in E.VSD_TAUS],
+            "average_time_per_image_s": average_time_per_image(estimates), "workers": int(workers),
+            "eval_time_s": time.perf_counter() - t_start}
+    return Evaluation(scores, meta, timings)
+
+
+def _check_targets(targets: list[Target], infos: dict[int, ModelInfo], path) -> None:
+    for t in targets:
+        if t.obj_id not in infos:
+            raise BopFormatError(path or "<targets>", f"scene {t.scene_id} image {t.im_id}",
+                                 f"object {t.obj_id} has no model / models_info entry")
+
+
+def _default_width(dataset_dir: Path, widths: dict) -> int:
+    cam = dataset_dir / "camera.json"
+    if cam.is_file():
+        return int(load_camera(cam).width)
+    if widths:
+        return int(next(iter(widths.values())))
+    return 640
