@@ -201,18 +201,22 @@ def _bound_points(pts: np.ndarray) -> np.ndarray:
 
 
 def _min_max_dist(est: np.ndarray, pts: np.ndarray, R_s: np.ndarray, t_s: np.ndarray,
-                  K: np.ndarray | None) -> float:
+                  K: np.ndarray | None, stop_above: float | None = None) -> float:
     """min over poses s of max over points of the distance between ``est`` (N, d) and the points
     under pose s (3D if K is None, else their projections).
 
     Exact branch and bound: the max over a subset of the points is a lower bound of the max over
     all, so the poses are visited by increasing bound, in growing batches, and the search stops
     once the next bound is no smaller than the best exact value found. With hundreds of
-    symmetries (a discretised continuous one) a handful get the full evaluation."""
+    symmetries (a discretised continuous one) a handful get the full evaluation.
+    ``stop_above``: if every bound is at least this distance, return inf at once (the caller
+    only needs to know that the error exceeds every threshold of correctness)."""
     if len(R_s) <= 2 or len(pts) <= 2 * _BOUND_POINTS:
         return math.sqrt(float(_sq_max_dist(est, pts, R_s, t_s, K).min()))
     idx = _bound_points(pts)
     bound = _sq_max_dist(est[idx], pts[idx], R_s, t_s, K)
+    if stop_above is not None and float(bound.min()) >= stop_above ** 2:
+        return math.inf
     order = np.argsort(bound, kind="stable")
     best, i, step = np.inf, 0, 4
     while i < len(order):
@@ -226,26 +230,28 @@ def _min_max_dist(est: np.ndarray, pts: np.ndarray, R_s: np.ndarray, t_s: np.nda
 
 
 def mssd(R_e: np.ndarray, t_e: np.ndarray, R_g: np.ndarray, t_g: np.ndarray, pts: np.ndarray,
-         syms: np.ndarray | Sequence[np.ndarray] | None = None) -> float:
+         syms: np.ndarray | Sequence[np.ndarray] | None = None, stop_above: float | None = None) -> float:
     """Maximum Symmetry-aware Surface Distance (mm) over model points ``pts`` (N, 3) mm, with
-    symmetries ``syms`` (S, 4, 4) from :func:`symmetry_transforms` (None: the identity only)."""
+    symmetries ``syms`` (S, 4, 4) from :func:`symmetry_transforms` (None: the identity only).
+    ``stop_above`` (mm): may return inf instead of an error known to be at least this large."""
     R_e, t_e = _rt(R_e, t_e)
     R_g, t_g = _rt(R_g, t_g)
     pts = _points(pts)
     est = _apply(pts, R_e[None], t_e[None])[0]
-    return _min_max_dist(est, pts, *_gt_poses(R_g, t_g, _as_syms(syms)), None)
+    return _min_max_dist(est, pts, *_gt_poses(R_g, t_g, _as_syms(syms)), None, stop_above)
 
 
 def mspd(R_e: np.ndarray, t_e: np.ndarray, R_g: np.ndarray, t_g: np.ndarray, K: np.ndarray, pts: np.ndarray,
-         syms: np.ndarray | Sequence[np.ndarray] | None = None) -> float:
+         syms: np.ndarray | Sequence[np.ndarray] | None = None, stop_above: float | None = None) -> float:
     """Maximum Symmetry-aware Projection Distance (px): as :func:`mssd` with the 2D distance of
-    the projections under K (3, 3). Argument order as the toolkit's (K before pts)."""
+    the projections under K (3, 3). Argument order as the toolkit's (K before pts).
+    ``stop_above`` (px): may return inf instead of an error known to be at least this large."""
     R_e, t_e = _rt(R_e, t_e)
     R_g, t_g = _rt(R_g, t_g)
     K = np.asarray(K, dtype=np.float64).reshape(3, 3)
     pts = _points(pts)
     est = project_points(K, _apply(pts, R_e[None], t_e[None])[0])
-    return _min_max_dist(est, pts, *_gt_poses(R_g, t_g, _as_syms(syms)), K)
+    return _min_max_dist(est, pts, *_gt_poses(R_g, t_g, _as_syms(syms)), K, stop_above)
 
 
 def add(R_e: np.ndarray, t_e: np.ndarray, R_g: np.ndarray, t_g: np.ndarray, pts: np.ndarray) -> float:
@@ -253,6 +259,13 @@ def add(R_e: np.ndarray, t_e: np.ndarray, R_g: np.ndarray, t_g: np.ndarray, pts:
     the estimated and in the ground-truth pose."""
     d = transform_points(R_e, t_e, pts) - transform_points(R_g, t_g, pts)
     return float(np.sqrt(np.einsum("nk,nk->n", d, d)).mean())
+
+
+def adi_tree(tree, R_g: np.ndarray, t_g: np.ndarray, pts: np.ndarray) -> float:
+    """:func:`adi` with the KD-tree of the estimate's camera-frame points built once by the
+    caller (``scipy.spatial.cKDTree(transform_points(R_e, t_e, pts))``) for all its GT pairs."""
+    dist, _ = tree.query(transform_points(R_g, t_g, pts), k=1)
+    return float(np.mean(dist))
 
 
 def adi(R_e: np.ndarray, t_e: np.ndarray, R_g: np.ndarray, t_g: np.ndarray, pts: np.ndarray) -> float:
@@ -285,12 +298,12 @@ def sphere_projections_overlap(radius_mm: float, t1: np.ndarray, t2: np.ndarray)
     return bool(dist < radius_mm * (1.0 / p1[2] + 1.0 / p2[2]))
 
 
-def mssd_bop(R_e, t_e, R_g, t_g, pts, syms, diameter_mm: float) -> float:
+def mssd_bop(R_e, t_e, R_g, t_g, pts, syms, diameter_mm: float, stop_above: float | None = None) -> float:
     """:func:`mssd` as eval_calc_errors scores it: ``inf`` when the bounding spheres do not
     overlap (:func:`spheres_overlap`)."""
     if not spheres_overlap(diameter_mm, t_e, t_g):
         return math.inf
-    return mssd(R_e, t_e, R_g, t_g, pts, syms)
+    return mssd(R_e, t_e, R_g, t_g, pts, syms, stop_above)
 
 
 def add_bop(R_e, t_e, R_g, t_g, pts, diameter_mm: float) -> float:

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Iterable, Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from dltpose.bop import layout
 from dltpose.bop.camera import load_camera, load_scene_camera
@@ -35,7 +36,8 @@ from dltpose.bop.targets import Target, load_targets
 from dltpose.errors import BopFormatError, DatasetNotFoundError
 from dltpose.eval import errors as E
 from dltpose.eval.depth_render import DepthRenderer
-from dltpose.eval.scoring import EstimateErrors, gt_entries, score_all, select_estimates, targets_from_gt
+from dltpose.eval.scoring import (MSPD_REF_WIDTH, MSPD_THS, MSSD_THS, EstimateErrors, gt_entries,
+                                  score_all, select_estimates, targets_from_gt)
 
 TARGETS_FILE = "test_targets_bop19.json"
 TIMING_KEYS = ("load", "render", "vsd", "mssd", "mspd", "add", "adi")
@@ -120,6 +122,9 @@ def image_errors(task: ImageTask) -> tuple[list[EstimateErrors], dict[str, float
             return rendered[key]
         return get
 
+    # Errors beyond every threshold of correctness may come back as inf (exact otherwise):
+    # MSSD above 0.5 x diameter, MSPD above 50 px at width 640 (1 % margin against rounding).
+    mspd_stop = 1.01 * max(MSPD_THS) * W / MSPD_REF_WIDTH
     out = []
     for est_id, e in task.estimates:
         m = models[e.obj_id]
@@ -128,18 +133,23 @@ def image_errors(task: ImageTask) -> tuple[list[EstimateErrors], dict[str, float
         vsd = np.ones((G, len(taus)))
         mssd, mspd, add, adi = (np.full(G, math.inf) for _ in range(4))
         d_est = dist_of(("est", est_id), e.obj_id, e.R, e.t_mm)
+        tree = None
         for j, (gt_id, obj_id, R_g, t_g) in enumerate(gts):
             t1 = time.perf_counter()
             vsd[j] = E.vsd_bop(e.t_mm, t_g, m.diameter_mm, d_est, dist_of(("gt", gt_id), obj_id, R_g, t_g),
                                dist_test, delta, taus)
             t2 = time.perf_counter()
-            mssd[j] = E.mssd_bop(e.R, e.t_mm, R_g, t_g, m.pts, m.syms, m.diameter_mm)
+            mssd[j] = E.mssd_bop(e.R, e.t_mm, R_g, t_g, m.pts, m.syms, m.diameter_mm,
+                                 stop_above=1.01 * max(MSSD_THS) * m.diameter_mm)
             t3 = time.perf_counter()
-            mspd[j] = E.mspd(e.R, e.t_mm, R_g, t_g, task.K, m.pts, m.syms)
+            mspd[j] = E.mspd(e.R, e.t_mm, R_g, t_g, task.K, m.pts, m.syms, stop_above=mspd_stop)
             t4 = time.perf_counter()
             add[j] = E.add_bop(e.R, e.t_mm, R_g, t_g, m.pts, m.diameter_mm)
             t5 = time.perf_counter()
-            adi[j] = E.adi_bop(e.R, e.t_mm, R_g, t_g, m.pts, m.diameter_mm)
+            if E.spheres_overlap(m.diameter_mm, e.t_mm, t_g):     # the toolkit's inf shortcut, as adi_bop
+                if tree is None:
+                    tree = cKDTree(E.transform_points(e.R, e.t_mm, m.pts))
+                adi[j] = E.adi_tree(tree, R_g, t_g, m.pts)
             t6 = time.perf_counter()
             tm["vsd"] += t2 - t1
             tm["mssd"] += t3 - t2
