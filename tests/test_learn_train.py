@@ -1,0 +1,146 @@
+"""DLTPose training and inference on a tiny generated split: checkpoints and logs, resume equal
+to an uninterrupted run, the loss going down, the NaN guard, torchrun DDP on CPU (gloo), the
+pose stage recovering the ground truth from exact radial maps, and inference writing a BOP CSV
+that the evaluation scores."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import REPO, run_module
+
+COMMON = ["--dataset", "icbin", "--backbone", "resnet18", "--decoder-width", "16", "--batch-size", "4",
+          "--crop-size", "64", "--obj-ids", "2"]
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("learn")
+    r = run_module("datagen.render", "--dataset", "icbin", "--renderer", "pyrender", "--scenes", "2",
+                   "--frames-per-scene", "2", "--image-scale", "0.25", "--seed", "4", "--out", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = run_module("datagen.render", "--dataset", "icbin", "--renderer", "pyrender", "--scenes", "1",
+                   "--frames-per-scene", "2", "--image-scale", "0.25", "--seed", "9", "--split", "test", "--out", str(out))
+    assert r.returncode == 0, r.stderr[-2000:]
+    return out
+
+
+def train(data: Path, out: Path, *extra: str, env: dict | None = None):
+    return run_module("dltpose.train", "--data", str(data), *COMMON, "--out", str(out), *extra, env=env)
+
+
+def weights(path: Path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=True)["model"]
+
+
+def test_training_writes_checkpoints_logs_and_resumes_exactly(data, tmp_path):
+    r = train(data, tmp_path / "full", "--epochs", "2", "--max-steps", "2")
+    assert r.returncode == 0, r.stderr[-3000:]
+    m = tmp_path / "full" / "models" / "obj_000002"
+    for f in ("last.pt", "best.pt", "model.json"):
+        assert (m / f).is_file(), f
+    assert list((m / "tb").glob("events.out.tfevents.*"))
+    meta = json.loads((m / "model.json").read_text())
+    assert meta["obj_ids"] == [2] and len(meta["objects"]["2"]["keypoints_mm"]) == meta["network"]["n_keypoints"]
+    assert "best validation loss" in r.stdout
+
+    r1 = train(data, tmp_path / "split", "--epochs", "1", "--max-steps", "2")
+    assert r1.returncode == 0, r1.stderr[-3000:]
+    r2 = train(data, tmp_path / "split", "--epochs", "2", "--max-steps", "2", "--resume")
+    assert r2.returncode == 0 and "resuming" in r2.stderr, r2.stderr[-3000:]
+    a, b = weights(m / "last.pt"), weights(tmp_path / "split" / "models" / "obj_000002" / "last.pt")
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    ha = torch.load(m / "last.pt", weights_only=True)["history"]
+    hb = torch.load(tmp_path / "split" / "models" / "obj_000002" / "last.pt", weights_only=True)["history"]
+    assert [h["val_loss"] for h in ha] == [h["val_loss"] for h in hb]
+
+
+def test_loss_goes_down_on_a_tiny_split(tmp_path, data):
+    from dltpose.train import TrainConfig, train as run
+    # The best-visible instances only, so that 30 steps revisit each of them several times.
+    cfg = TrainConfig(data=str(data), obj_ids=[2], epochs=15, batch_size=4, crop_size=64, max_steps=3,
+                      decoder_width=16, min_visib=0.85, augment=False, val_fraction=0.0, out=str(tmp_path / "r"),
+                      lr=1e-3, patience=100)
+    h = run(cfg)[0]["history"]
+    train_losses = [x["train_loss"] for x in h]
+    assert train_losses[-1] < 0.7 * train_losses[0], train_losses          # measured: 0.61x
+    assert h[-1]["val_loss"] < 0.75 * h[0]["val_loss"], [x["val_loss"] for x in h]   # 0.66x
+
+
+def test_nan_guard_stops_with_one_clear_line(data, tmp_path):
+    r = train(data, tmp_path / "nan", "--epochs", "1", "--max-steps", "4", "--lr", "1e30", "--no-augment")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "training diverged" in r.stderr and "step" in r.stderr
+
+
+def test_torchrun_ddp_on_cpu_with_two_processes(data, tmp_path):
+    env = dict(os.environ)
+    env.pop("BOP_PATH", None)
+    env["OMP_NUM_THREADS"] = "1"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", "-m", "dltpose.train",
+           "--data", str(data), *COMMON, "--out", str(tmp_path / "ddp"), "--epochs", "1", "--max-steps", "2",
+           "--device", "cpu"]
+    r = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    ck = torch.load(tmp_path / "ddp" / "models" / "obj_000002" / "last.pt", weights_only=True)
+    assert ck["step"] == 2 and np.isfinite(ck["best_val"])
+    assert r.stdout.count("trained obj_000002") == 1          # rank 0 reports, once
+
+
+def test_pose_stage_recovers_the_ground_truth_from_exact_radial_maps(data):
+    """Radial targets (exact, from the EXR) through DLT + RANSAC + ICP give the GT pose."""
+    from dltpose.crop import backproject_crop
+    from dltpose.dataset import InstanceDataset
+    from dltpose.infer import load_surfaces, pose_from_radial
+    from dltpose.pose import rotation_error_deg
+    ds = InstanceDataset(data / "icbin", "train_pbr", [2], crop_size=64)
+    surf = load_surfaces(data / "icbin" / "models", [2])
+    done = 0
+    for i in range(len(ds)):
+        s = ds[i]
+        m = s["target_mask"][0].numpy() > 0.5
+        if m.sum() < 150:
+            continue
+        depth = s["depth_mm"][0].numpy()
+        from dltpose.crop import CropInfo
+        info = CropInfo(s["src_rows"].numpy(), s["src_cols"].numpy(), np.zeros(4), s["K_crop"].numpy(), 64)
+        cam = backproject_crop(depth, info, s["K"].numpy().astype(np.float64))
+        perm = s["perm"].numpy()
+        radial = np.empty_like(s["radial"].numpy())
+        radial[perm] = s["radial"].numpy()            # back to the raw keypoint order
+        tm = dict.fromkeys(("dlt", "ransac", "icp"), 0.0)
+        R, t, *_ = pose_from_radial(radial, m & (depth > 0), cam, ds.specs[2].keypoints, ds.specs[2].info.diameter_mm,
+                                    surf[2], True, 0, tm)
+        R_gt, t_gt = s["R_gt"].numpy().astype(np.float64), s["t_gt_mm"].numpy().astype(np.float64)
+        assert np.linalg.norm(t - t_gt) < 2.0 and rotation_error_deg(R, R_gt) < 1.0
+        done += 1
+        if done == 3:
+            break
+    assert done >= 1
+
+
+def test_inference_writes_a_bop_csv_that_the_evaluation_scores(data, tmp_path):
+    r = train(data, tmp_path / "run", "--epochs", "1", "--max-steps", "2")
+    assert r.returncode == 0, r.stderr[-3000:]
+    csv = tmp_path / "res" / "dltpose_icbin-test.csv"
+    r = run_module("dltpose.infer", "--run", str(tmp_path / "run"), "--data", str(data), "--split", "test",
+                   "--oracle-masks", "--also-without-icp", "--overlays", str(tmp_path / "ov"), "--out", str(csv))
+    assert r.returncode == 0, r.stderr[-3000:]
+    from dltpose.bop.results import load_results
+    ests = load_results(csv, known_obj_ids=[1, 2])
+    assert ests and {e.obj_id for e in ests} == {2}
+    assert (tmp_path / "res" / "dltpose-noicp_icbin-test.csv").is_file()
+    assert list((tmp_path / "ov").glob("*.png"))
+    r = run_module("dltpose.eval", "--results", str(csv), "--bop-path", str(data))
+    assert r.returncode == 0, r.stderr[-3000:]
+    s = json.loads((tmp_path / "res" / "dltpose_icbin-test_eval" / "scores.json").read_text())
+    assert 0.0 <= s["AR"] <= 1.0
