@@ -1,0 +1,126 @@
+"""Inference cost of DLTPose by stage: detector, network, DLT, RANSAC, ICP; ms per image and
+per instance, for each backbone.
+
+    python -m bench.infer [--json] [--data DIR] [--backbones resnet18,resnet152] [--images 4]
+        [--detectors resnet18,resnet50] [--crop 128]
+
+Data: a test split generated here (``datagen.render``, IC-BIN, pyrender, 640x480, 1 scene of 4
+frames) unless ``--data DIR`` names one (``DIR/icbin/test``). Instances: the ground-truth visible
+masks (oracle detections). The network runs on each image's instances as one batch with
+untrained weights (its cost does not depend on them); the pose stage (DLT refined, RANSAC-Umeyama,
+ICP) runs on the exact radial maps of the EXR, so that its cost is that of a well-trained network's
+output. Detector rows time one Mask R-CNN pass per image (untrained, min_size 480), apart from
+the pose stage. Device: CUDA when present, else CPU; each stage's time is measured around it.
+"""
+from __future__ import annotations
+
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bench.report import emit, parser
+
+
+def make_split(root: Path) -> None:
+    subprocess.run([sys.executable, "-m", "datagen.render", "--dataset", "icbin", "--renderer", "pyrender",
+                    "--scenes", "1", "--frames-per-scene", "4", "--seed", "31", "--split", "test",
+                    "--out", str(root)], check=True, capture_output=True)
+
+
+def main() -> None:
+    from dltpose.crop import CropInfo, backproject_crop
+    from dltpose.dataset import InstanceDataset
+    from dltpose.infer import load_surfaces, pose_from_radial
+    from dltpose.network import RadialNet
+
+    ap = parser(__doc__.split("\n\n")[0])
+    ap.add_argument("--data", type=Path)
+    ap.add_argument("--backbones", default="resnet18,resnet152")
+    ap.add_argument("--detectors", default="resnet18,resnet50")
+    ap.add_argument("--images", type=int, default=4)
+    ap.add_argument("--crop", type=int, default=128)
+    args = ap.parse_args()
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    root = args.data or Path(tempfile.mkdtemp(prefix="bench_infer_"))
+    if args.data is None:
+        make_split(root)
+    ds = InstanceDataset(root / "icbin", "test", crop_size=args.crop)
+    groups = ds.image_groups()[:args.images]
+    surfaces = load_surfaces(root / "icbin" / "models", ds.obj_ids)
+    rows = []
+    n_inst = sum(len(g) for g in groups)
+
+    # Pose stage on exact radial maps (backbone-independent).
+    tm = dict.fromkeys(("dlt", "ransac", "icp"), 0.0)
+    samples = {i: ds[i] for g in groups for i in g}
+    for i, s in samples.items():
+        m = (s["target_mask"][0].numpy() > 0.5) & (s["depth_mm"][0].numpy() > 0)
+        info = CropInfo(s["src_rows"].numpy(), s["src_cols"].numpy(), np.zeros(4), s["K_crop"].numpy(), args.crop)
+        cam = backproject_crop(s["depth_mm"][0].numpy(), info, s["K"].numpy().astype(np.float64))
+        radial = np.empty_like(s["radial"].numpy())
+        radial[s["perm"].numpy()] = s["radial"].numpy()
+        spec = ds.specs[int(s["obj_id"])]
+        pose_from_radial(radial, m, cam, spec.keypoints, spec.info.diameter_mm, surfaces[spec.obj_id], True, 0, tm)
+
+    for bb in args.backbones.split(","):
+        torch.manual_seed(0)
+        net = RadialNet(ds.num_keypoints, bb, n_objects=len(ds.obj_ids)).to(device).eval()
+        t_net = 0.0
+        for gi, g in enumerate(groups):
+            x = torch.stack([samples[i]["input"] for i in g]).to(device)
+            idx = torch.stack([samples[i]["obj_index"] for i in g]).to(device)
+            with torch.no_grad():
+                if gi == 0:
+                    net(x, idx)                     # warm-up
+                if device.type == "cuda":
+                    torch.cuda.synchronize()
+                t0 = time.perf_counter()
+                net(x, idx)
+                if device.type == "cuda":
+                    torch.cuda.synchronize()
+                t_net += time.perf_counter() - t0
+        row = {"what": "pose", "model": bb, "images": len(groups), "instances": n_inst,
+               "network_ms_img": 1000 * t_net / len(groups)}
+        for k, v in tm.items():
+            row[f"{k}_ms_img"] = 1000 * v / len(groups)
+        per_inst = (t_net + sum(tm.values())) / n_inst
+        row["pose_stage_ms_inst"] = 1000 * per_inst
+        row["ms_per_image"] = 1000 * (t_net + sum(tm.values())) / len(groups)
+        row["device"] = device.type
+        rows.append(row)
+
+    from dltpose.bop.images import read_rgb
+    from dltpose.bop import layout
+    from dltpose.detector.model import build_maskrcnn
+    imgs = []
+    for g in groups:
+        r = ds.refs[g[0]]
+        imgs.append(read_rgb(layout.rgb_path(layout.scene_dir(root / "icbin" / "test", r.scene_id), r.im_id)))
+    for bb in (b for b in args.detectors.split(",") if b):
+        torch.manual_seed(0)
+        model = build_maskrcnn(len(ds.obj_ids) + 1, backbone=bb, min_size=480, max_size=640).to(device).eval()
+        t = 0.0
+        for k, im in enumerate(imgs):
+            x = [torch.from_numpy(im).permute(2, 0, 1).float().div(255).to(device)]
+            with torch.no_grad():
+                if k == 0:
+                    model(x)
+                t0 = time.perf_counter()
+                model(x)
+                if device.type == "cuda":
+                    torch.cuda.synchronize()
+                t += time.perf_counter() - t0
+        rows.append({"what": "detector", "model": f"maskrcnn-{bb}-fpn", "images": len(imgs),
+                     "ms_per_image": 1000 * t / len(imgs), "device": device.type})
+    emit("DLTPose inference cost (IC-BIN, 640x480)",
+         ["what", "model", "images", "instances", "network_ms_img", "dlt_ms_img", "ransac_ms_img", "icp_ms_img",
+          "pose_stage_ms_inst", "ms_per_image", "device"], rows, args.json, crop=args.crop)
+
+
+if __name__ == "__main__":
+    main()
