@@ -116,7 +116,7 @@ def test_results_csv_checks_like_the_bop_checker(tmp_path):
            "one time per image")
     raises(lambda: bop.load_results(_csv(tmp_path, [ok, f"1,1,7,0.5,{R_TXT},0 0 500,0.4"]), known_obj_ids=[1, 2]),
            "line 3", "'obj_id'", "object 7 is not in this dataset")
-    raises(lambda: bop.load_results(_csv(tmp_path, [f"1,0,1,0.9,1 0 0 0 1 0 0 0 -1,0 0 500,0.3"])), "line 2", "'R'",
+    raises(lambda: bop.load_results(_csv(tmp_path, ["1,0,1,0.9,1 0 0 0 1 0 0 0 -1,0 0 500,0.3"])), "line 2", "'R'",
            "reflection")
     raises(lambda: bop.load_results(_csv(tmp_path, [f"1,0,1,0.9,{R_TXT},0 500,0.3"])), "line 2", "'t'",
            "expected 3 space-separated numbers")

@@ -185,7 +185,7 @@ def test_all_targets_outside_raises_a_clear_error(icbin):
         o.pose[0, 3] = -(scene.bounds_mm[0] + 250.0 + 150.0 * k)
     objects = list(scene.objects)
     poses = [o.pose.copy() for o in objects]
-    with pytest.raises(PhysicsError, match=rf"scene 2: physics placed no object.*all 3 targets"):
+    with pytest.raises(PhysicsError, match=r"scene 2: physics placed no object.*all 3 targets"):
         settle(scene)
     assert scene.objects == objects                      # the scene is left untouched
     assert all(np.array_equal(o.pose, p) for o, p in zip(objects, poses))

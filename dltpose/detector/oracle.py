@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 
 from dltpose.bop import layout
 from dltpose.bop.images import read_mask
