@@ -2,7 +2,7 @@
 
     python -m datagen.render --dataset icbin [--bop-path ROOT] [--out DIR] [--scenes N]
         [--frames-per-scene M] [--renderer blender|pyrender] [--seed S] [--shard I/N] [--workers K]
-        [--split NAME]
+        [--split NAME] [--ray-address auto|local|HOST:PORT [--ray-cpus-per-task C]]
 
 Output: ``OUT/DATASET/SPLIT/SCENEID/`` per scene (see :mod:`datagen.writer`), and beside the
 splits ``OUT/DATASET/camera.json``, ``models/`` (the models used and their models_info.json) and
@@ -10,12 +10,15 @@ splits ``OUT/DATASET/camera.json``, ``models/`` (the models used and their model
 
 Scenes are independent and seeded by (seed, scene id), so ``--shard I/N`` (scene ids with
 id % N == I) and ``--workers K`` (separate processes: Blender is not thread-safe) produce the same
-files as one process. A rerun skips complete scenes and redoes incomplete ones.
+files as one process. A rerun skips complete scenes and redoes incomplete ones. ``--ray-address``
+runs every scene as a task on a Ray cluster instead (see :mod:`datagen.ray_backend`; OUT must then
+be on a filesystem that every node sees at the same path).
 """
 from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import shutil
 import sys
 import time
@@ -26,7 +29,7 @@ from typing import Sequence
 import numpy as np
 
 from dltpose.bop.camera import CameraIntrinsics, save_camera
-from dltpose.bop.layout import model_path, scene_dir
+from dltpose.bop.layout import bop_root, model_path, scene_dir
 from dltpose.bop.models_info import save_models_info
 from dltpose.cli import note, run_cli
 from dltpose.datasets import DatasetSource, open_dataset
@@ -179,10 +182,6 @@ def select_gl(choice: str | None) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from tqdm import tqdm
-
-    from datagen.writer import is_complete
-
     ap = argparse.ArgumentParser(prog="python -m datagen.render", description=__doc__.split("\n\n")[0])
     ap.add_argument("--dataset", default="icbin", help="preset or custom dataset name (default: icbin)")
     ap.add_argument("--bop-path", help="BOP root with DATASET/models (default: $BOP_PATH; IC-BIN falls back to built-in models)")
@@ -203,13 +202,46 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--gl", choices=("egl", "osmesa"),
                     help="offscreen OpenGL for pyrender and the ground-truth passes (default: $PYOPENGL_PLATFORM, "
                          "else egl; osmesa is the fallback for machines without EGL)")
+    ap.add_argument("--ray-address", metavar="ADDR",
+                    help="render the scenes as tasks on a Ray cluster: auto (the running cluster, as Ray finds it), "
+                         "HOST:PORT (its head node), ray://HOST[:PORT] (Ray Client: needs ray[client]), or local "
+                         "(a Ray instance in this process with --workers CPUs). OUT must be shared by all nodes at "
+                         "the same path")
+    ap.add_argument("--ray-cpus-per-task", type=float, default=1.0, metavar="C",
+                    help="CPUs Ray reserves per scene task (default 1; more for multi-threaded Cycles)")
     args = ap.parse_args(argv)
     if args.scenes < 1 or args.frames_per_scene < 1 or args.workers < 1:
         ap.error("--scenes, --frames-per-scene and --workers must be >= 1")
+    if not args.ray_cpus_per_task > 0:
+        ap.error("--ray-cpus-per-task must be > 0")
     if not 0.05 <= args.image_scale <= 4:
         ap.error("--image-scale must be within [0.05, 4]")
     shard_i, shard_n = parse_shard(args.shard)
-    select_gl(args.gl)
+    ray_backend = None
+    if args.ray_address is not None:
+        from datagen import ray_backend       # ray itself is imported only on this path
+        ray_backend.parse_ray_address(args.ray_address)
+    gl = select_gl(args.gl)
+    if ray_backend is not None:
+        if args.workers > 1 and args.ray_address != ray_backend.LOCAL:
+            note(f"--workers {args.workers} is ignored with --ray-address {args.ray_address}: "
+                 f"the cluster's CPUs decide")
+        env = {k: os.environ[k] for k in ("PYOPENGL_PLATFORM", "EGL_PLATFORM") if k in os.environ}
+        note(ray_backend.connect(args.ray_address, args.workers, env))
+    try:
+        return _run(args, shard_i, shard_n, gl, ray_backend)
+    finally:
+        if ray_backend is not None:
+            ray_backend.shutdown()
+
+
+def _run(args: argparse.Namespace, shard_i: int, shard_n: int, gl: str, ray_backend) -> int:
+    """Prepare the output, render the scenes still to do (in-process, in a Pool or, when
+    ``ray_backend`` is that module rather than None, on Ray) and print the summary."""
+    from tqdm import tqdm
+
+    from datagen.writer import is_complete
+
     source = open_dataset(args.dataset, args.bop_path)
     camera = scaled_camera(source.preset.camera, args.image_scale)
     out = args.out / source.name
@@ -237,7 +269,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             totals[k] += v
 
     try:
-        if args.workers == 1 or len(todo) <= 1:
+        if ray_backend is not None:
+            def on_result(stats: dict) -> None:
+                collect(stats)
+                bar.update(stats["frames"])
+            ray_backend.run_scenes(ray_backend.portable_job(job, bop_root(args.bop_path)), todo,
+                                   (out / "camera.json").resolve(), gl, args.ray_cpus_per_task, on_result)
+            ray_backend.check_visible({sid: scene_dir(split_dir, sid) for sid in todo}, is_complete)
+        elif args.workers == 1 or len(todo) <= 1:
             _init_worker(job)
             try:
                 for sid in todo:
@@ -256,7 +295,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     per = ", ".join(f"{k} {1000 * v / max(frames, 1):.0f} ms" for k, v in totals.items())
     print(f"wrote {frames} frames of {len(todo)} scenes to {split_dir} in {wall:.1f} s "
           f"({frames / wall if wall > 0 else 0:.2f} frames/s); physics removed {removed} objects; "
-          f"per frame: {per}" + (f" (summed over {args.workers} workers)" if args.workers > 1 else ""))
+          f"per frame: {per}" + (" (summed over Ray workers)" if ray_backend is not None else
+                                 f" (summed over {args.workers} workers)" if args.workers > 1 else ""))
     return 0
 
 
