@@ -1,0 +1,225 @@
+"""Offline evaluation of a trained run on a real BOP test set (or any split in the BOP layout).
+
+    python -m pipelines.evaluate_bop --run RUN_DIR --bop-path ROOT --dataset icbin [--split test]
+        [--targets test_targets_bop19.json] [--oracle-masks] [--max-images N] [--workers K]
+        [--device auto|cpu|cuda] [--out DIR]
+
+Three stages, recorded like the main pipeline's (``DIR/stages/*.json``, ``DIR/pipeline.log``,
+``DIR/config.yaml``; a rerun skips what is up to date), in ``DIR`` (default
+``RUN_DIR/bop_eval/DATASET-SPLIT/``):
+
+1. ``dltpose.infer`` on the images BOP's targets list (``--targets``, else
+   ``ROOT/DATASET/test_targets_bop19.json``, else every image of the split) with the run's
+   detector (``RUN_DIR/detector``) or, with ``--oracle-masks``, the split's ground-truth visible
+   masks, and the run's networks (``RUN_DIR/models``); with and without ICP;
+2. ``dltpose.eval`` of both CSVs -> ``DIR/eval/scores.json``, ``DIR/eval_noicp/scores.json``;
+3. the report -> ``DIR/report.html``, ``DIR/report.md``.
+
+Before anything runs the BOP root is checked; a missing file stops with one line naming it, the
+BOP archive that holds it (e.g. ``icbin_models.zip`` from https://bop.felk.cvut.cz/datasets/) and
+where to unzip it (``ROOT``, giving ``ROOT/icbin/...``).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import yaml
+
+from dltpose.bop.layout import BOP_PATH_ENV, bop_root, model_ids, scene_ids
+from dltpose.cli import note, run_cli
+from dltpose.datasets import BOP_DATASETS_PAGE
+from dltpose.errors import DatasetNotFoundError, DltposeError
+from pipelines.graph import Context, Plan, Stage, StageFailed, Step, execute, lock_run_dir
+from pipelines.runner import Console, RunLog, describe
+from pipelines.stages import report_step, results_csv
+from pipelines.train_from_synthetic import summary_line, tally
+
+TARGETS_FILE = "test_targets_bop19.json"
+
+
+def archive(dataset: str, what: str, split: str = "test") -> str:
+    """The BOP archive holding ``what`` (base, models or the split) of ``dataset``."""
+    if what == "split":
+        return f"{dataset}_test_bop19.zip" if split == "test" else f"{dataset}_{split}.zip"
+    return f"{dataset}_{what}.zip"
+
+
+def _missing(root: Path, dataset: str, split: str, problems: list[tuple[str, str]]) -> DatasetNotFoundError:
+    zips = []
+    for _, z in problems:
+        if z not in zips:
+            zips.append(z)
+    what = "; ".join(p for p, _ in problems)
+    return DatasetNotFoundError(
+        f"BOP data missing: {what}. Download {', '.join(zips)} from {BOP_DATASETS_PAGE} and unzip them into "
+        f"{root} (giving {root / dataset}/models/, {root / dataset}/{split}/ ...)")
+
+
+def check_bop_root(root: Path | None, dataset: str, split: str, targets: Path | None) -> Path | None:
+    """Check that ``ROOT/DATASET`` holds what the evaluation reads; returns the targets file to
+    use (None: every image of the split). Raises :class:`DatasetNotFoundError` naming every
+    missing file and the archives to download."""
+    if root is None:
+        raise DatasetNotFoundError(
+            f"no BOP root: pass --bop-path ROOT (or set {BOP_PATH_ENV}); for {dataset}'s real test set download "
+            f"{archive(dataset, 'base')}, {archive(dataset, 'models')} and {archive(dataset, 'split', split)} from "
+            f"{BOP_DATASETS_PAGE} and unzip them into ROOT (giving ROOT/{dataset}/models/, ROOT/{dataset}/{split}/ ...)")
+    d = root / dataset
+    problems: list[tuple[str, str]] = []
+    if not root.is_dir():
+        problems.append((f"the BOP root {root} does not exist", archive(dataset, "base")))
+    models = d / "models"
+    if not model_ids(models):
+        problems.append((f"no models in {models} (obj_OBJID.ply)", archive(dataset, "models")))
+    elif not (models / "models_info.json").is_file():
+        problems.append((f"{models / 'models_info.json'} not found", archive(dataset, "models")))
+    if not ((d / split).is_dir() and scene_ids(d / split)):
+        problems.append((f"no scenes in {d / split}", archive(dataset, "split", split)))
+    if targets is not None and not targets.is_file():
+        raise DatasetNotFoundError(f"--targets {targets}: file not found")
+    if problems:
+        raise _missing(root, dataset, split, problems)
+    if targets is None and split == "test":
+        if (d / TARGETS_FILE).is_file():
+            return d / TARGETS_FILE
+        note(f"{d / TARGETS_FILE} not found (it comes with {archive(dataset, 'base')}): evaluating every image "
+             f"of {d / split}")
+    return targets
+
+
+def check_run(run: Path, dataset: str, oracle_masks: bool) -> None:
+    """Check that ``run`` holds trained networks (and a detector unless ``oracle_masks``)."""
+    if not any((run / "models").glob("*/model.json")):
+        raise DatasetNotFoundError(f"{run}: no trained networks (models/NAME/model.json); train them first with "
+                                   f"python -m pipelines.train_from_synthetic --dataset {dataset} --out {run}")
+    cfg_path = run / "config.yaml"
+    if cfg_path.is_file():
+        trained = (yaml.safe_load(cfg_path.read_text(encoding="utf-8")) or {}).get("dataset")
+        if trained and trained != dataset:
+            raise DltposeError(f"{run} was trained on {trained!r}, not {dataset!r}")
+    if not oracle_masks and not any((run / "detector" / n).is_file() for n in ("best.pt", "last.pt")):
+        raise DatasetNotFoundError(f"{run}: no detector (detector/best.pt; the run used oracle masks): pass "
+                                   "--oracle-masks to use the test set's ground-truth masks, or train one with "
+                                   f"python -m pipelines.train_from_synthetic --out {run} infer.oracle_masks=false")
+
+
+def _fingerprint(run: Path) -> list:
+    """Size and modification time of the run's checkpoints (what inference loads)."""
+    files = sorted([*(run / "models").glob("*/*.pt"), *(run / "models").glob("*/model.json"),
+                    *(run / "detector").glob("*.pt")])
+    return [[str(p.relative_to(run)), p.stat().st_size, p.stat().st_mtime_ns] for p in files]
+
+
+def _infer_plan(ctx: Context) -> Plan:
+    c = ctx.cfg
+    csv = f"results/{results_csv(c['dataset'], split=c['split'])}"
+    args: list = ["--run", c["run"], "--data", c["bop_path"], "--dataset", c["dataset"], "--split", c["split"],
+                  "--also-without-icp", "--device", c["device"]]
+    if c["targets"]:
+        args += ["--targets", c["targets"]]
+    if c["oracle_masks"]:
+        args.append("--oracle-masks")
+    else:
+        best = Path(c["run"]) / "detector" / "best.pt"
+        args += ["--detector", str(best if best.is_file() else best.with_name("last.pt"))]
+    if c["max_images"] is not None:
+        args += ["--max-images", c["max_images"]]
+    if c["points"]:
+        args += ["--points", "points"]
+    if c["overlays"]:
+        args += ["--overlays", "overlays"]
+    args += ["--out", csv]
+    return Plan([Step("dltpose.infer", tuple(str(a) for a in args))],
+                {"results": csv, "results_noicp": f"results/{results_csv(c['dataset'], False, c['split'])}"},
+                ["results", "points", "overlays"])
+
+
+def _evaluate_plan(ctx: Context) -> Plan:
+    c = ctx.cfg
+    steps = []
+    for icp, out in ((True, "eval"), (False, "eval_noicp")):
+        args = ["--results", f"results/{results_csv(c['dataset'], icp, c['split'])}", "--bop-path", c["bop_path"],
+                "--dataset", c["dataset"], "--split", c["split"], "--workers", str(c["workers"]), "--out", out]
+        if c["targets"]:
+            args += ["--targets", c["targets"]]
+        steps.append(Step("dltpose.eval", tuple(args)))
+    return Plan(steps, {"scores": "eval/scores.json", "scores_noicp": "eval_noicp/scores.json"}, ["eval", "eval_noicp"])
+
+
+def _report_plan(ctx: Context) -> Plan:
+    c = ctx.cfg
+    title = f"DLTPose on {c['dataset']} {c['split']}: run {Path(c['run']).name}"
+    return Plan([report_step(ctx.run_dir, title)], {"html": "report.html", "md": "report.md"})
+
+
+def _infer_settings(c: Mapping[str, Any]) -> dict:
+    keys = ("run", "bop_path", "dataset", "split", "targets", "oracle_masks", "max_images", "points", "overlays")
+    return {**{k: c[k] for k in keys}, "checkpoints": _fingerprint(Path(c["run"]))}
+
+
+STAGES: tuple[Stage, ...] = (
+    Stage("infer", (), _infer_settings, _infer_plan),
+    Stage("evaluate", ("infer",), lambda c: {}, _evaluate_plan),
+    Stage("report", ("infer", "evaluate"), lambda c: {}, _report_plan),
+)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m pipelines.evaluate_bop", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--run", type=Path, required=True, help="the run folder of pipelines.train_from_synthetic")
+    ap.add_argument("--bop-path", help=f"BOP root holding DATASET/ (default: ${BOP_PATH_ENV})")
+    ap.add_argument("--dataset", default="icbin")
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--targets", type=Path, help=f"targets file (default: ROOT/DATASET/{TARGETS_FILE} for split test)")
+    ap.add_argument("--oracle-masks", action="store_true", help="ground-truth visible masks instead of the run's detector")
+    ap.add_argument("--max-images", type=int, help="process at most this many images (quick checks)")
+    ap.add_argument("--workers", type=int, default=1, help="worker processes of dltpose.eval")
+    ap.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    ap.add_argument("--no-points", action="store_true", help="do not save per-instance surface points")
+    ap.add_argument("--no-overlays", action="store_true", help="do not draw pose overlays")
+    ap.add_argument("--out", type=Path, help="output folder (default RUN/bop_eval/DATASET-SPLIT)")
+    ap.add_argument("--from-stage", choices=[s.name for s in STAGES], help="rerun this stage and the later ones")
+    args = ap.parse_args(argv)
+    if args.workers < 1 or (args.max_images is not None and args.max_images < 1):
+        ap.error("--workers and --max-images must be >= 1")
+    root = bop_root(args.bop_path)
+    root = root.resolve() if root is not None else None
+    targets = check_bop_root(root, args.dataset, args.split, args.targets.resolve() if args.targets else None)
+    run = args.run.resolve()
+    if not run.is_dir():
+        raise DatasetNotFoundError(f"run folder {run} not found")
+    check_run(run, args.dataset, args.oracle_masks)
+    out = args.out or run / "bop_eval" / f"{args.dataset}-{args.split}"
+    cfg = {"run": str(run), "bop_path": str(root), "dataset": args.dataset, "split": args.split,
+           "targets": str(targets) if targets else None, "oracle_masks": args.oracle_masks,
+           "max_images": args.max_images, "points": not args.no_points, "overlays": not args.no_overlays,
+           "device": args.device, "workers": args.workers}
+    lock = lock_run_dir(out)
+    try:
+        from dltpose.bop.fileio import write_text_atomic
+        write_text_atomic(out / "config.yaml", "# python -m pipelines.evaluate_bop settings of this evaluation\n"
+                          + yaml.safe_dump(cfg, sort_keys=False))
+        console = Console()
+        with RunLog(out / "pipeline.log") as log:
+            cmd = [sys.executable, "-m", "pipelines.evaluate_bop", *(sys.argv[1:] if argv is None else argv)]
+            log.event(f"evaluate_bop start: {describe(cmd)}")
+            console.line(f"[evaluate_bop] {args.dataset} {args.split} from {root} with run {run}; output in {out}")
+            try:
+                outcome = execute(out, cfg, STAGES, log, console, from_stage=args.from_stage)
+            except StageFailed as exc:
+                log.event(f"evaluate_bop stopped: {exc}")
+                print(f"error: {exc}", file=sys.stderr)
+                return 2 if exc.returncode == 2 else 1
+            line = summary_line(out, outcome.records)
+            log.event(f"evaluate_bop done: {tally(outcome)}; {line}")
+        print(line, flush=True)
+        return 0
+    finally:
+        lock.close()
+
+
+if __name__ == "__main__":
+    run_cli(main)
