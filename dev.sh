@@ -3,7 +3,8 @@
 # a command in it.
 #
 #   ./dev.sh test [PYTEST ARGS]   run the test suite
-#   ./dev.sh demo [ARGS]          run the project's main job on the built-in default (IC-BIN)
+#   ./dev.sh demo [ARGS]          the main job: generate, train, evaluate, report (tiny preset, IC-BIN)
+#   ./dev.sh quick [ARGS]         a one-minute check: dataset, a small render and a preview picture
 #   ./dev.sh setup                only create/update .venv
 #   ./dev.sh python ARGS          run the environment's python (e.g. ./dev.sh python -m dltpose.dataset_info)
 #
@@ -105,7 +106,8 @@ cmd="${1:-}"
 case "$cmd" in
   setup) setup ;;
   test) setup; exec "$VENV/bin/python" -m pytest -q "$@" ;;
-  demo) setup; exec "$VENV/bin/python" -m pipelines.demo "$@" ;;
+  demo) setup; exec "$VENV/bin/python" -m pipelines.train_from_synthetic --preset tiny "$@" ;;
+  quick) setup; exec "$VENV/bin/python" -m pipelines.demo "$@" ;;
   python) setup; exec "$VENV/bin/python" "$@" ;;
-  *) sed -n '2,9p' "$0" | sed 's/^# \{0,1\}//'; [ -z "$cmd" ] && exit 0 || exit 2 ;;
+  *) sed -n '2,10p' "$0" | sed 's/^# \{0,1\}//'; [ -z "$cmd" ] && exit 0 || exit 2 ;;
 esac

@@ -111,8 +111,11 @@ def main() -> None:
     ap.add_argument("--workers", default="1", help="comma-separated worker counts to run (default 1; e.g. 1,2)")
     args = ap.parse_args()
     rows = []
+    # Pools first: spawned workers inherit this process's sys.path, and once bpy is imported here
+    # it holds Blender's script folders, where a second "bpy" package shadows the real module.
+    counts = sorted({int(w) for w in args.workers.split(",")}, reverse=True)
     for r in args.renderers.split(","):
-        for k in (int(w) for w in args.workers.split(",")):
+        for k in counts:
             opts = {"samples": args.samples} if r == "blender" else {}
             n = args.frames if r == "pyrender" else args.blender_frames
             rows.append(run(r, n, args.frames_per_scene, args.image_scale, opts, k))

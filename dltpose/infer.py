@@ -45,6 +45,7 @@ from dltpose.errors import DatasetNotFoundError, DltposeError
 
 STAGES = ("detect", "network", "dlt", "ransac", "icp")
 SURFACE_SAMPLES = 20_000
+ICP_MAX_POINTS = 2000      # observed points ICP uses per instance (a seeded subset beyond that)
 
 
 # --- the run's networks -------------------------------------------------------------------------
@@ -162,7 +163,7 @@ def pose_from_radial(radial_dm: np.ndarray, crop_mask: np.ndarray, cam_crop: np.
     R0, t0_, ratio0 = R, t, ratio
     if use_icp and surface is not None:
         res = icp(surface.pts, surface.normals, cam, R0, t0_, max_dist_mm=float(np.clip(0.1 * diameter_mm, 10, 30)),
-                  tree=surface.tree, seed=seed)
+                  tree=surface.tree, seed=seed, max_points=ICP_MAX_POINTS)
         R, t, ratio = res.R, res.t, res.fitness
         timings["icp"] += time.perf_counter() - t2
     return R, t, ratio, R0, t0_, ratio0, obj, cam, sel
