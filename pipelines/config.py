@@ -126,6 +126,7 @@ SCHEMA: dict[str, Any] = {
         "pseudo_symmetries": _str("none", help="none, auto, or a JSON file"),
         "seed": _int(0, 0),
         "workers": _int(0, 0, "DataLoader worker processes", hashed=False),
+        "nproc_per_node": _int(1, 1, "training processes on this node; > 1 launches torchrun (DistributedDataParallel)"),
     },
     "infer": {
         "oracle_masks": _bool(False, "ground-truth visible masks instead of the detector (no detector stage)"),

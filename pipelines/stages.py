@@ -194,7 +194,13 @@ def _train_plan(ctx: Context) -> Plan:
     args += ["--out", "."]
     if ctx.resume:
         args.append("--resume")
-    return Plan([Step("dltpose.train", tuple(str(a) for a in args))], {"models": "models"}, ["models"])
+    args = [str(a) for a in args]
+    if c["nproc_per_node"] > 1:       # torchrun on this node: DistributedDataParallel, rank 0 writes
+        step = Step("torch.distributed.run", ("--standalone", "--nproc-per-node", str(c["nproc_per_node"]),
+                                              "-m", "dltpose.train", *args))
+    else:
+        step = Step("dltpose.train", tuple(args))
+    return Plan([step], {"models": "models"}, ["models"])
 
 
 # --- inference, evaluation, report --------------------------------------------------------------

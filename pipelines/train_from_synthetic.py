@@ -2,7 +2,7 @@
 in stages that skip what is done and resume what was interrupted.
 
     python -m pipelines.train_from_synthetic [--dataset icbin] [--preset tiny|small|paper]
-        [--config FILE] [--out RUN_DIR] [--from-stage NAME] [KEY=VALUE ...]
+        [--config FILE] [--out RUN_DIR] [--from-stage NAME] [--nproc-per-node N] [KEY=VALUE ...]
 
 Stages (see :mod:`pipelines.stages`): assets -> render_train -> render_test -> detector -> train
 -> infer -> evaluate -> report. Each writes ``RUN_DIR/stages/NAME.json`` (status, input hash,
@@ -71,6 +71,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap.add_argument("--out", type=Path, help="run folder (default runs/DATASET-PRESET)")
     ap.add_argument("--from-stage", choices=STAGE_NAMES, metavar="NAME",
                     help=f"rerun this stage and every later one ({', '.join(STAGE_NAMES)})")
+    ap.add_argument("--nproc-per-node", type=int, metavar="N",
+                    help="train with N processes on this node through torchrun (sets train.nproc_per_node)")
     ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. train.epochs=3")
     return ap.parse_args(argv)
 
@@ -78,6 +80,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     overrides = ([f"dataset={args.dataset}"] if args.dataset else []) + list(args.overrides)
+    if args.nproc_per_node is not None:
+        overrides.append(f"train.nproc_per_node={args.nproc_per_node}")
     first = C.build_config(args.preset, args.config, overrides)
     run_dir = args.out or Path("runs") / f"{first['dataset']}-{first['preset']}"
     saved = run_dir / C.CONFIG_FILE

@@ -428,6 +428,16 @@ def test_training_stages_resume_and_inference_picks_a_detector(tmp_path):
     assert ("--samples" in r) == (cfg["render_test"]["renderer"] == "blender")
 
 
+def test_nproc_per_node_launches_training_through_torchrun(tmp_path):
+    cfg = C.resolve(C.apply_overrides(C.load_preset("tiny"), ["device=cpu", "train.nproc_per_node=2"]))
+    step = _plan("train", cfg, tmp_path, resume=True).steps[0]
+    assert step.module == "torch.distributed.run"
+    assert list(step.args[:5]) == ["--standalone", "--nproc-per-node", "2", "-m", "dltpose.train"]
+    assert step.args[-1] == "--resume"
+    one = _plan("train", C.resolve(C.apply_overrides(C.load_preset("tiny"), ["device=cpu"])), tmp_path).steps[0]
+    assert one.module == "dltpose.train" and list(one.args) == list(step.args[5:-1])
+
+
 # --- the graph, on toy stages -------------------------------------------------------------------
 
 def _toy(run: Path, calls: list, fail: set):
