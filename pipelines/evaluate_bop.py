@@ -32,9 +32,9 @@ from dltpose.bop.layout import BOP_PATH_ENV, bop_root, model_ids, scene_ids
 from dltpose.cli import note, run_cli
 from dltpose.datasets import BOP_DATASETS_PAGE
 from dltpose.errors import DatasetNotFoundError, DltposeError
-from pipelines.graph import Context, Plan, Stage, StageFailed, Step, execute, lock_run_dir
+from pipelines.graph import Context, Plan, Stage, StageFailed, execute, lock_run_dir
 from pipelines.runner import Console, RunLog, describe
-from pipelines.stages import report_step, results_csv
+from pipelines.stages import detector_checkpoint, evaluate_plan, infer_plan, report_step
 from pipelines.train_from_synthetic import summary_line, tally
 
 TARGETS_FILE = "test_targets_bop19.json"
@@ -115,38 +115,15 @@ def _fingerprint(run: Path) -> list:
 
 def _infer_plan(ctx: Context) -> Plan:
     c = ctx.cfg
-    csv = f"results/{results_csv(c['dataset'], split=c['split'])}"
-    args: list = ["--run", c["run"], "--data", c["bop_path"], "--dataset", c["dataset"], "--split", c["split"],
-                  "--also-without-icp", "--device", c["device"]]
-    if c["targets"]:
-        args += ["--targets", c["targets"]]
-    if c["oracle_masks"]:
-        args.append("--oracle-masks")
-    else:
-        best = Path(c["run"]) / "detector" / "best.pt"
-        args += ["--detector", str(best if best.is_file() else best.with_name("last.pt"))]
-    if c["max_images"] is not None:
-        args += ["--max-images", c["max_images"]]
-    if c["points"]:
-        args += ["--points", "points"]
-    if c["overlays"]:
-        args += ["--overlays", "overlays"]
-    args += ["--out", csv]
-    return Plan([Step("dltpose.infer", tuple(str(a) for a in args))],
-                {"results": csv, "results_noicp": f"results/{results_csv(c['dataset'], False, c['split'])}"},
-                ["results", "points", "overlays"])
+    run_det = Path(c["run"]) / "detector"
+    detector = None if c["oracle_masks"] else detector_checkpoint(run_det, str(run_det))
+    return infer_plan(c["run"], c["bop_path"], c["dataset"], c["split"], c["device"], detector=detector,
+                      targets=c["targets"], max_images=c["max_images"], points=c["points"], overlays=c["overlays"])
 
 
 def _evaluate_plan(ctx: Context) -> Plan:
     c = ctx.cfg
-    steps = []
-    for icp, out in ((True, "eval"), (False, "eval_noicp")):
-        args = ["--results", f"results/{results_csv(c['dataset'], icp, c['split'])}", "--bop-path", c["bop_path"],
-                "--dataset", c["dataset"], "--split", c["split"], "--workers", str(c["workers"]), "--out", out]
-        if c["targets"]:
-            args += ["--targets", c["targets"]]
-        steps.append(Step("dltpose.eval", tuple(args)))
-    return Plan(steps, {"scores": "eval/scores.json", "scores_noicp": "eval_noicp/scores.json"}, ["eval", "eval_noicp"])
+    return evaluate_plan(c["dataset"], c["bop_path"], c["split"], c["workers"], c["targets"])
 
 
 def _report_plan(ctx: Context) -> Plan:

@@ -205,34 +205,59 @@ def _train_plan(ctx: Context) -> Plan:
 
 # --- inference, evaluation, report --------------------------------------------------------------
 
-def _infer_plan(ctx: Context) -> Plan:
-    c, name = ctx.cfg["infer"], ctx.cfg["dataset"]
-    csv = f"results/{results_csv(name)}"
-    args: list = ["--run", ".", "--data", DATA_TEST, "--dataset", name, "--split", TEST_SPLIT, "--also-without-icp",
-                  "--seed", c["seed"], "--device", ctx.cfg["device"]]
-    if c["oracle_masks"]:
+def detector_checkpoint(folder: Path, shown_as: str) -> str:
+    """``SHOWN_AS/best.pt`` when ``folder`` holds it, else ``SHOWN_AS/last.pt``."""
+    return f"{shown_as}/{'best.pt' if (Path(folder) / 'best.pt').is_file() else 'last.pt'}"
+
+
+def infer_plan(run: str, data: str, dataset: str, split: str, device: str, *, detector: str | None,
+               score_thresh: float | None = None, targets: str | None = None, max_images: int | None = None,
+               points: bool = False, overlays: bool = False, seed: int | None = None) -> Plan:
+    """``dltpose.infer`` with and without ICP on ``data/dataset/split`` into ``results/`` (paths
+    relative to the stage's run folder); ``detector`` None means oracle masks. Shared by the
+    pipeline and :mod:`pipelines.evaluate_bop`."""
+    csv = f"results/{results_csv(dataset, split=split)}"
+    args: list = ["--run", run, "--data", data, "--dataset", dataset, "--split", split, "--also-without-icp"]
+    _optional(args, "--seed", seed)
+    args += ["--device", device]
+    _optional(args, "--targets", targets or None)
+    if detector is None:
         args.append("--oracle-masks")
     else:
-        best = ctx.path("detector/best.pt")
-        args += ["--detector", "detector/best.pt" if best.is_file() else "detector/last.pt",
-                 "--score-thresh", c["score_thresh"]]
-    _optional(args, "--max-images", c["max_images"])
-    if c["points"]:
+        args += ["--detector", detector]
+        _optional(args, "--score-thresh", score_thresh)
+    _optional(args, "--max-images", max_images)
+    if points:
         args += ["--points", "points"]
-    if c["overlays"]:
+    if overlays:
         args += ["--overlays", "overlays"]
     args += ["--out", csv]
     return Plan([Step("dltpose.infer", tuple(str(a) for a in args))],
-                {"results": csv, "results_noicp": f"results/{results_csv(name, icp=False)}"},
+                {"results": csv, "results_noicp": f"results/{results_csv(dataset, False, split)}"},
                 ["results", "points", "overlays"])
 
 
-def _evaluate_plan(ctx: Context) -> Plan:
-    name, w = ctx.cfg["dataset"], str(ctx.cfg["evaluate"]["workers"])
-    steps = [Step("dltpose.eval", ("--results", f"results/{results_csv(name, icp)}", "--bop-path", DATA_TEST,
-                                   "--dataset", name, "--split", TEST_SPLIT, "--workers", w, "--out", out))
-             for icp, out in ((True, "eval"), (False, "eval_noicp"))]
+def evaluate_plan(dataset: str, bop_path: str, split: str, workers: int, targets: str | None = None) -> Plan:
+    """``dltpose.eval`` of both CSVs of :func:`infer_plan` into ``eval/`` and ``eval_noicp/``."""
+    steps = []
+    for icp, out in ((True, "eval"), (False, "eval_noicp")):
+        args = ["--results", f"results/{results_csv(dataset, icp, split)}", "--bop-path", bop_path,
+                "--dataset", dataset, "--split", split, "--workers", str(workers), "--out", out]
+        _optional(args, "--targets", targets or None)
+        steps.append(Step("dltpose.eval", tuple(args)))
     return Plan(steps, {"scores": "eval/scores.json", "scores_noicp": "eval_noicp/scores.json"}, ["eval", "eval_noicp"])
+
+
+def _infer_plan(ctx: Context) -> Plan:
+    c = ctx.cfg["infer"]
+    detector = None if c["oracle_masks"] else detector_checkpoint(ctx.path("detector"), "detector")
+    return infer_plan(".", DATA_TEST, ctx.cfg["dataset"], TEST_SPLIT, ctx.cfg["device"], detector=detector,
+                      score_thresh=c["score_thresh"], max_images=c["max_images"], points=c["points"],
+                      overlays=c["overlays"], seed=c["seed"])
+
+
+def _evaluate_plan(ctx: Context) -> Plan:
+    return evaluate_plan(ctx.cfg["dataset"], DATA_TEST, TEST_SPLIT, ctx.cfg["evaluate"]["workers"])
 
 
 def report_step(run_dir: Path, title: str | None, eval_dir: Path | None = None) -> Step:
