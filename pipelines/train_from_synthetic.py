@@ -77,6 +77,21 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     return ap.parse_args(argv)
 
 
+def run_stages(who: str, run_dir: Path, cfg: Mapping, stages, log: RunLog, console: Console,
+               from_stage: str | None) -> tuple[int, str, str]:
+    """Execute the stages; returns (exit code, tally, summary line). A failed stage is logged and
+    printed as one ``error:`` line (code 2 for bad input, else 1)."""
+    try:
+        outcome = execute(run_dir, cfg, stages, log, console, from_stage=from_stage)
+    except StageFailed as exc:
+        log.event(f"{who} stopped: {exc}")
+        print(f"error: {exc}", file=sys.stderr)
+        return (2 if exc.returncode == 2 else 1), "", ""
+    done, line = tally(outcome), summary_line(run_dir, outcome.records)
+    log.event(f"{who} done: {done}; {line}")
+    return 0, done, line
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     overrides = ([f"dataset={args.dataset}"] if args.dataset else []) + list(args.overrides)
@@ -99,15 +114,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                       f"dataset {cfg['dataset']})")
             console.line(f"[pipeline] run folder {run_dir}: preset {cfg['preset']}, dataset {cfg['dataset']}; "
                          f"log in {run_dir / 'pipeline.log'}")
-            try:
-                outcome = execute(run_dir, cfg, STAGES, log, console, from_stage=args.from_stage)
-            except StageFailed as exc:
-                log.event(f"pipeline stopped: {exc}")
-                print(f"error: {exc}", file=sys.stderr)
-                return 2 if exc.returncode == 2 else 1
-            done = tally(outcome)
-            line = summary_line(run_dir, outcome.records)
-            log.event(f"pipeline done: {done}; {line}")
+            code, done, line = run_stages("pipeline", run_dir, cfg, STAGES, log, console, args.from_stage)
+            if code:
+                return code
         console.line(f"[pipeline] {done}")
         print(line, flush=True)
         return 0
