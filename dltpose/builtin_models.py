@@ -6,7 +6,8 @@ Object 1, the coffee cup: a paper cup with a rolled rim and a recessed base, a s
 revolution about the model z axis (BOP lists IC-BIN's cup as its symmetric object; its models_info
 entry here records the continuous symmetry about z). Object 2, the juice carton: a gable-top
 carton with a sealing fin and a screw cap on one roof slope, off-centre, so that it has no
-rotational symmetry. Both are watertight, counter-clockwise from outside, in millimetres, with
+rotational symmetry, and a print (vertex colours, orange to green across x) that tells its sides
+apart as a real carton's does. Both are watertight, counter-clockwise from outside, in millimetres, with
 the origin at the bounding-box centre (the BOP model frame). Dimensions (below) follow the
 proportions of the real objects; they are stand-ins, not the real scans, and scores computed on
 them are not comparable with BOP's.
@@ -37,7 +38,15 @@ CUP = dict(r_foot=26.0, r_top=40.0, wall_height=92.0, wall=0.9, base=1.0, recess
 CARTON = dict(width=60.0, body_height=110.0, roof_rise=18.0, fin_half=1.5, fin_top=136.0,
               cap_radius=10.0, cap_height=9.0, cap_y=15.0, cap_x=12.0, cap_segments=48)
 CUP_COLOR = (236, 234, 226)
-CARTON_COLOR = (238, 154, 38)
+# The carton's print, as a colour that is a linear function of the model point (sRGB 0-255 at the
+# bbox centre, and its change per half-width along x and along y): orange shading to green
+# towards +x and brighter towards +y (the cap's side). A real carton's print is what tells its
+# sides apart; rendered in one colour the stand-in would look the same turned 180 degrees about z
+# whenever its small cap is hidden, and its radial targets would not be a function of the view.
+# Barycentric interpolation reproduces a linear field exactly on every triangle.
+CARTON_COLOR = (195, 140, 60)
+CARTON_COLOR_PER_X = (-40, 40, 30)
+CARTON_COLOR_PER_Y = (20, 20, 20)
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -168,7 +177,18 @@ def make_juice_carton(p: dict = CARTON) -> Mesh:
     f = m.face_matrix().astype(np.int64)
     if signed_volume(v, f) < 0:
         f = f[:, ::-1].copy()
-    return _finish(v, f, CARTON_COLOR)
+    mesh = _finish(v, f, CARTON_COLOR)
+    mesh.colors = carton_colors(mesh.vertices, a)
+    return mesh
+
+
+def carton_colors(vertices_mm: np.ndarray, half_width_mm: float) -> np.ndarray:
+    """(V, 3) uint8 sRGB of the carton's print at bbox-centred vertices (see ``CARTON_COLOR``)."""
+    x = vertices_mm[:, :1] / half_width_mm
+    y = vertices_mm[:, 1:2] / half_width_mm
+    c = (np.asarray(CARTON_COLOR, np.float64) + x * np.asarray(CARTON_COLOR_PER_X, np.float64)
+         + y * np.asarray(CARTON_COLOR_PER_Y, np.float64))
+    return np.clip(np.round(c), 0, 255).astype(np.uint8)
 
 
 def _finish(v: np.ndarray, f: np.ndarray, color: tuple[int, int, int]) -> Mesh:

@@ -66,6 +66,23 @@ def test_cup_is_a_surface_of_revolution_and_carton_is_not_symmetric():
         assert _max_nn_distance(carton.vertices @ R.T, carton.vertices) > 5.0
 
 
+def test_carton_print_tells_its_sides_apart():
+    """The carton's colours are a linear field of the point (so triangles interpolate it exactly)
+    and differ between a point and its image under the half turn about z (shape-symmetric but for
+    the cap), so that the rendered carton is not ambiguous when the cap is hidden."""
+    from scipy.spatial import cKDTree
+    carton = make_juice_carton()
+    v, c = carton.vertices, carton.colors.astype(np.float64)
+    inside = (c > 0).all(1) & (c < 255).all(1)
+    A = np.column_stack([v[inside], np.ones(inside.sum())])
+    coef, *_ = np.linalg.lstsq(A, c[inside], rcond=None)
+    assert np.abs(A @ coef - c[inside]).max() <= 1.0                   # linear up to rounding
+    turned = v @ np.diag([-1.0, -1.0, 1.0]).T
+    d, j = cKDTree(v).query(turned)
+    body = d < 1e-3                                                    # vertices whose image is a vertex
+    assert body.sum() > 8 and np.abs(c[body] - c[j[body]]).sum(1).min() > 30
+
+
 def test_fallback_prints_one_line(capsys):
     datasets._noticed.clear()
     src = datasets.open_dataset("icbin")
