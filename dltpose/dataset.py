@@ -18,6 +18,11 @@ S x S nearest-neighbour crop (:mod:`dltpose.crop`) of the square box around its 
   learns that canonical order; at inference the predicted channel c is matched to keypoint c of
   the stored keypoint file and the DLT recovers a pose equivalent under the symmetry. Other
   objects (or symmetric ones whose keypoints have no pairs) keep the stored order.
+* objects with a **continuous** symmetry (models_info ``symmetries_continuous``): radial and NOCS
+  targets come from the canonical pose of :mod:`dltpose.canonical_pose` (the recorded pose turned
+  about the axis so that the camera lies in a fixed half-plane of the model frame), recomputed from
+  the EXR depth, in the stored channel order. The recorded pose's maps depend on a rotation that
+  no image shows; the canonical pose's are a function of the view.
 
 Radial targets come from the EXR's ``radial.*`` channels when the dataset's keypoints are the
 ones the EXR was written with (``DIR/DATASET/keypoints/obj_*.json``); with another
@@ -49,6 +54,7 @@ from dltpose.bop.gt_exr import GtFrame, read_gt_exr
 from dltpose.bop.images import read_depth, read_rgb
 from dltpose.bop.models_info import ModelInfo, load_models_info
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
+from dltpose.canonical_pose import canonical_pose
 from dltpose.crop import CropInfo, apply_crop, backproject_crop, crop_box, crop_indices, normalise_input
 from dltpose.errors import BopFormatError, DatasetNotFoundError, DltposeError
 from dltpose.keypoints import load_keypoints, symmetric_order
@@ -68,10 +74,26 @@ class ObjectSpec:
     symmetric: bool
     info: ModelInfo
 
+    @property
+    def continuous(self) -> bool:
+        """True when models_info lists a continuous symmetry (targets use the canonical pose)."""
+        return bool(self.info.symmetries_continuous)
+
+    def target_pose(self, R: np.ndarray, t_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The pose the dense targets are computed with: for a continuous symmetry the canonical
+        representative (:func:`dltpose.canonical_pose.canonical_pose`, about the first listed
+        axis), else (R, t_mm) itself. Model -> camera, mm."""
+        if self.continuous:
+            s = self.info.symmetries_continuous[0]
+            return canonical_pose(R, t_mm, s.axis, s.offset_mm)
+        return np.asarray(R, dtype=np.float64), np.asarray(t_mm, dtype=np.float64)
+
     def channel_order(self, R: np.ndarray, t_mm: np.ndarray) -> np.ndarray:
-        """(N_k,) permutation of the radial channels for pose (R, t_mm): symmetric_order for
-        symmetric objects, else the identity."""
-        if self.symmetric and self.pairs:
+        """(N_k,) permutation of the radial channels for the target pose (R, t_mm):
+        symmetric_order for symmetric objects with keypoint pairs, else the identity. Objects with
+        a continuous symmetry keep the identity: their canonical pose already fixes the targets,
+        and swapping one pair alone would mirror the DLT's points."""
+        if self.symmetric and self.pairs and not self.continuous:
             return symmetric_order(self.keypoints, self.pairs, R, t_mm)
         return np.arange(len(self.keypoints))
 
@@ -224,7 +246,9 @@ class InstanceDataset(Dataset):
     channel order applied (``radial[c]`` is keypoint ``perm[c]``); ``obj_id``, ``obj_index``
     (position in ``obj_ids``), ``index``, ``scene_id``, ``im_id``, ``gt_id`` int64 scalars;
     ``K`` (3, 3) and ``K_crop`` (3, 3) float32 px; ``src_rows``, ``src_cols`` (S,) int64 (-1
-    outside the image); ``R_gt`` (3, 3) and ``t_gt_mm`` (3,) float32 (model -> camera, mm).
+    outside the image); ``R_gt`` (3, 3) and ``t_gt_mm`` (3,) float32 (model -> camera, mm);
+    ``R_target``, ``t_target_mm``: the pose the targets were computed with (the canonical one for
+    continuous symmetries, else the GT pose).
 
     All shapes are fixed, so torch's default collate batches them.
     """
@@ -295,21 +319,26 @@ class InstanceDataset(Dataset):
                 self._cache.popitem(last=False)
         return f
 
-    def _radial_mm(self, f: Frame, ref: InstanceRef, info: CropInfo, tmask: np.ndarray, K: np.ndarray,
-                   R: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """(S, S, N_k) float32 radial map mm in the stored keypoint order, 0 off ``tmask``."""
+    def _targets_mm(self, f: Frame, ref: InstanceRef, info: CropInfo, tmask: np.ndarray, K: np.ndarray,
+                    R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(S, S, N_k) float32 radial map mm in the stored keypoint order and (S, S, 3) NOCS, both
+        0 off ``tmask``, for the target pose (R, t mm). Read from the EXR when it holds exactly
+        these (the recorded pose and the rendered keypoints), else recomputed from its depth."""
         spec = self.specs[ref.obj_id]
         S = info.size
-        if self._from_exr[ref.obj_id]:
+        if self._from_exr[ref.obj_id] and not spec.continuous:
             if f.gt.radial_mm.shape[2] != len(spec.keypoints):
                 exr = layout.gt_exr_path(layout.scene_dir(self.split_dir, ref.scene_id), ref.im_id)
                 raise BopFormatError(exr, "channels 'radial.*'", f"{f.gt.radial_mm.shape[2]} channels, but "
                                      f"object {ref.obj_id} has {len(spec.keypoints)} keypoints")
-            return apply_crop(f.gt.radial_mm, info) * tmask[..., None]
-        out = np.zeros((S, S, len(spec.keypoints)), dtype=np.float32)
-        pts = backproject_crop(apply_crop(f.gt.depth_mm, info), info, K)[tmask]
-        out[tmask] = gtmaps.radial_distances(gtmaps.camera_to_object(pts, R, t), spec.keypoints)
-        return out
+            return (apply_crop(f.gt.radial_mm, info) * tmask[..., None],
+                    apply_crop(f.gt.nocs, info) * tmask[..., None])
+        radial = np.zeros((S, S, len(spec.keypoints)), dtype=np.float32)
+        nocs = np.zeros((S, S, 3), dtype=np.float32)
+        pts = gtmaps.camera_to_object(backproject_crop(apply_crop(f.gt.depth_mm, info), info, K)[tmask], R, t)
+        radial[tmask] = gtmaps.radial_distances(pts, spec.keypoints)
+        nocs[tmask] = gtmaps.nocs(pts, spec.info)
+        return radial, nocs
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         ref = self.refs[index]
@@ -337,9 +366,10 @@ class InstanceDataset(Dataset):
             rgb, depth, in_mask = self.augmenter(rgb, depth, in_mask, rng)
 
         spec = self.specs[ref.obj_id]
-        perm = spec.channel_order(R, t)
-        radial = self._radial_mm(f, ref, info, tmask, K, R, t)[..., perm]
-        nocs = apply_crop(f.gt.nocs, info) * tmask[..., None]
+        R_t, t_t = spec.target_pose(R, t)
+        perm = spec.channel_order(R_t, t_t)
+        radial, nocs = self._targets_mm(f, ref, info, tmask, K, R_t, t_t)
+        radial = radial[..., perm]
 
         def chw(a: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(np.moveaxis(a, -1, 0), dtype=np.float32))
@@ -361,18 +391,27 @@ class InstanceDataset(Dataset):
             "K_crop": torch.from_numpy(info.K_crop.astype(np.float32)),
             "src_rows": torch.from_numpy(info.src_rows.copy()), "src_cols": torch.from_numpy(info.src_cols.copy()),
             "R_gt": torch.from_numpy(R.astype(np.float32)), "t_gt_mm": torch.from_numpy(t.astype(np.float32)),
+            "R_target": torch.from_numpy(R_t.astype(np.float32)),
+            "t_target_mm": torch.from_numpy(t_t.astype(np.float32)),
         }
 
 
 class ImageGroupedSampler(Sampler[int]):
-    """Every index of an :class:`InstanceDataset` once per epoch, image by image: the images in a
-    seeded random order (``default_rng([seed, epoch])``) and, with ``shuffle``, the instances of
-    each image shuffled too, so that consecutive samples reuse the frame cache. Call
-    :meth:`set_epoch` each epoch (as with DistributedSampler)."""
+    """Every index of an :class:`InstanceDataset` once per epoch, a few images at a time: the
+    images in a seeded random order (``default_rng([seed, epoch])``) are taken ``images_per_group``
+    at a time and, with ``shuffle``, the instances of each group are shuffled together, so that a
+    batch mixes instances of several images while every frame is still decoded once per epoch (the
+    dataset's ``cache_frames`` must hold a group: with fewer, frames are decoded again). One image
+    per group gives batches of one image's instances, whose shared lighting, scene and pose
+    statistics make a poor gradient (and BatchNorm) sample. Call :meth:`set_epoch` each epoch (as
+    with DistributedSampler). Without ``shuffle``: index order."""
 
-    def __init__(self, dataset: InstanceDataset, shuffle: bool = True, seed: int = 0):
+    def __init__(self, dataset: InstanceDataset, shuffle: bool = True, seed: int = 0, images_per_group: int = 1):
+        if int(images_per_group) < 1:
+            raise DltposeError(f"images_per_group must be >= 1, got {images_per_group}")
         self.groups = dataset.image_groups()
         self.shuffle, self.seed, self.epoch = bool(shuffle), int(seed), 0
+        self.images_per_group = int(images_per_group)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
@@ -384,7 +423,9 @@ class ImageGroupedSampler(Sampler[int]):
         if not self.shuffle:
             return iter([i for g in self.groups for i in g])
         rng = np.random.default_rng([self.seed, self.epoch])
+        images = rng.permutation(len(self.groups))
         out = []
-        for gi in rng.permutation(len(self.groups)):
-            out.extend(int(i) for i in rng.permutation(self.groups[gi]))
+        for k in range(0, len(images), self.images_per_group):
+            pool = [i for gi in images[k:k + self.images_per_group] for i in self.groups[gi]]
+            out.extend(int(i) for i in rng.permutation(pool))
         return iter(out)

@@ -1,7 +1,7 @@
 """Train DLTPose's radial-map network on generated data.
 
     python -m dltpose.train --data DIR --dataset icbin [--split train_pbr] [--obj-ids 1,2 | --per-dataset]
-        [--backbone resnet18] [--decoder-width W] [--min-visib 0.1] [--epochs E] [--batch-size B] [--crop-size 128] [--lr 1e-3]
+        [--backbone resnet18] [--decoder-width W] [--min-visib 0.1] [--mix-images 8] [--epochs E] [--batch-size B] [--crop-size 128] [--lr 1e-3]
         [--val-fraction 0.1] [--workers K] [--seed S] [--max-steps N] [--pretrained FILE.pth]
         [--pseudo-symmetries auto|none|FILE.json] [--device auto|cpu|cuda] [--out RUN] [--resume]
 
@@ -68,6 +68,7 @@ class TrainConfig:
     n_bins: int = 10
     augment: bool = True
     min_visib: float = 0.1
+    mix_images: int = 8                       # a batch mixes the instances of this many images
     device: str = "auto"
     out: str = "runs/dltpose"
 
@@ -266,7 +267,8 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
     out = Path(cfg.out) / "models" / name
     train_scenes, val_scenes = split_scenes(dataset_dir / cfg.split, cfg.val_fraction)
     train_ds = InstanceDataset(dataset_dir, cfg.split, obj_ids, crop_size=cfg.crop_size, min_visib=cfg.min_visib,
-                               augment=AugmentConfig() if cfg.augment else None, seed=cfg.seed, scene_ids=train_scenes)
+                               augment=AugmentConfig() if cfg.augment else None, seed=cfg.seed, scene_ids=train_scenes,
+                               cache_frames=max(4, cfg.mix_images))
     val_ds = InstanceDataset(dataset_dir, cfg.split, obj_ids, crop_size=cfg.crop_size, min_visib=cfg.min_visib,
                              augment=None, seed=cfg.seed, scene_ids=val_scenes)
     specs = train_ds.specs
@@ -317,7 +319,8 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
         from dltpose.bop.fileio import write_text_atomic
         write_text_atomic(out / MODEL_JSON, json.dumps(meta, indent=1) + "\n")
 
-    sampler = RankSlice(ImageGroupedSampler(train_ds, shuffle=True, seed=cfg.seed), dist.rank, dist.world)
+    sampler = RankSlice(ImageGroupedSampler(train_ds, shuffle=True, seed=cfg.seed, images_per_group=cfg.mix_images),
+                        dist.rank, dist.world)
     val_sampler = RankSlice(ImageGroupedSampler(val_ds, shuffle=False), dist.rank, dist.world)
     loader_kw = dict(batch_size=cfg.batch_size, num_workers=cfg.workers, pin_memory=device.type == "cuda",
                      persistent_workers=False)
@@ -418,6 +421,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
     ap.add_argument("--decoder-width", type=int, help="decoder width w: stages of 8w, 4w, 2w, w, w channels "
                     "(default: the encoder's skip widths; 16 is a fast CPU setting)")
     ap.add_argument("--min-visib", type=float, default=0.1, help="train on instances at least this visible")
+    ap.add_argument("--mix-images", type=int, default=8, help="batches mix the instances of this many images at a "
+                    "time, each frame still decoded once per epoch (1: one image's instances per batch)")
     ap.add_argument("--epochs", type=int, default=10)
     ap.add_argument("--batch-size", type=int, default=8)
     ap.add_argument("--crop-size", type=int, default=128, help="network input side, px (multiple of 32)")
@@ -436,10 +441,10 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
     ap.add_argument("--out", default="runs/dltpose", help="run folder (default runs/dltpose)")
     ap.add_argument("--resume", action="store_true", help="continue from each model's last.pt")
     a = ap.parse_args(argv)
-    if a.epochs < 1 or a.batch_size < 1 or a.crop_size % 32 or a.crop_size < 32:
-        ap.error("--epochs and --batch-size must be >= 1 and --crop-size a positive multiple of 32")
+    if a.epochs < 1 or a.batch_size < 1 or a.crop_size % 32 or a.crop_size < 32 or a.mix_images < 1:
+        ap.error("--epochs, --batch-size and --mix-images must be >= 1 and --crop-size a positive multiple of 32")
     cfg = TrainConfig(data=a.data, dataset=a.dataset, split=a.split, obj_ids=a.obj_ids, per_dataset=a.per_dataset,
-                      backbone=a.backbone, decoder_width=a.decoder_width, min_visib=a.min_visib, epochs=a.epochs, batch_size=a.batch_size, crop_size=a.crop_size, lr=a.lr,
+                      backbone=a.backbone, decoder_width=a.decoder_width, min_visib=a.min_visib, mix_images=a.mix_images, epochs=a.epochs, batch_size=a.batch_size, crop_size=a.crop_size, lr=a.lr,
                       patience=a.patience, val_fraction=a.val_fraction, workers=a.workers, seed=a.seed,
                       max_steps=a.max_steps, pretrained=a.pretrained, pseudo_symmetries=a.pseudo_symmetries,
                       weights=list(a.weights), symmetric_weights=list(a.symmetric_weights), augment=not a.no_augment,

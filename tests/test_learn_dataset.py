@@ -203,10 +203,13 @@ class Truth:
         self.rgb = read_rgb(layout.rgb_path(scene, im_id))
         self.depth = read_depth(layout.depth_path(scene, im_id), self.cam.depth_scale)
 
-    def radial_mm(self, rows: np.ndarray, cols: np.ndarray, keypoints: np.ndarray):
+    def radial_mm(self, rows: np.ndarray, cols: np.ndarray, keypoints: np.ndarray, R=None, t=None):
         """(S, S, N_k) ||p - k|| mm with p back-projected by hand from the EXR depth at the given
-        original pixels, and the target mask (visible mask PNG and depth > 0)."""
-        K, R, t = self.cam.K, self.pose.R, self.pose.t_mm
+        original pixels (object frame of the pose (R, t), default the GT pose), and the target
+        mask (visible mask PNG and depth > 0)."""
+        K = self.cam.K
+        R = self.pose.R if R is None else R
+        t = self.pose.t_mm if t is None else t
         u, v = np.meshgrid(cols, rows)
         z = self.exr.depth_mm[v, u].astype(np.float64)
         tmask = self.mask[v, u] & (z > 0) & (u >= 0) & (v >= 0)
@@ -215,8 +218,10 @@ class Truth:
         d = np.linalg.norm(p[:, :, None, :] - keypoints[None, None], axis=-1)
         return d * tmask[..., None], tmask
 
-    def nearer_first(self, keypoints: np.ndarray, pairs) -> list[int]:
-        cam = keypoints @ self.pose.R.T + self.pose.t_mm
+    def nearer_first(self, keypoints: np.ndarray, pairs, R=None, t=None) -> list[int]:
+        R = self.pose.R if R is None else R
+        t = self.pose.t_mm if t is None else t
+        cam = keypoints @ R.T + t
         perm = list(range(len(keypoints)))
         for a, b in pairs:
             if np.linalg.norm(cam[b]) < np.linalg.norm(cam[a]):
@@ -251,7 +256,6 @@ def test_samples_input_and_targets_against_independent_reads(data):
     ds = InstanceDataset(data, "train_pbr", crop_size=S)
     specs = load_object_specs(data)
     seen = {1: 0, 2: 0}
-    permuted = 0
     for i in range(len(ds)):
         s = ds[i]
         ref = ds.refs[i]
@@ -263,23 +267,71 @@ def test_samples_input_and_targets_against_independent_reads(data):
         assert np.allclose(np_(s["K_crop"]), info.K_crop)
         assert np.array_equal(np_(s["input"]), make_input(tr.rgb, tr.depth, tr.mask, info))
         assert np.array_equal(np_(s["mask"])[0], apply_crop(tr.mask, info, fill=False))
-        # targets: radial in dm = ||p - k|| / 100, in the nearer-first order for the symmetric cup
+        # targets: radial in dm = ||p - k|| / 100 in the object frame of the target pose: the GT
+        # pose for the carton; for the cup (continuous symmetry about z through the origin) the GT
+        # pose turned about z so that the camera centre lies on the model's +x half-plane
         spec = specs[ref.obj_id]
-        radial, tmask = tr.radial_mm(info.src_rows, info.src_cols, spec.keypoints)
-        assert np.array_equal(np_(s["target_mask"])[0], tmask) and tmask.sum() > 0
-        perm = tr.nearer_first(spec.keypoints, spec.pairs) if spec.symmetric else [0, 1, 2, 3]
-        assert np_(s["perm"]).tolist() == perm
-        assert perm == symmetric_order(spec.keypoints, spec.pairs, tr.pose.R, tr.pose.t_mm).tolist() \
-            or not spec.symmetric
-        permuted += perm != [0, 1, 2, 3]
-        assert np.allclose(np_(s["radial"]), np.moveaxis(radial[..., perm], -1, 0) / 100.0, rtol=1e-5, atol=1e-5)
+        R_t, t_t = np_(s["R_target"]).astype(np.float64), np_(s["t_target_mm"]).astype(np.float64)
         assert np.allclose(np_(s["R_gt"]), tr.pose.R, atol=1e-6) and np.allclose(np_(s["t_gt_mm"]), tr.pose.t_mm)
-        # NOCS from the EXR, 0 off the target mask; the visible pixels lie inside the unit box
+        if ref.obj_id == 1:
+            turn = tr.pose.R.T @ R_t                                  # a rotation about the model z axis
+            assert np.allclose(turn[2], [0, 0, 1], atol=1e-5) and np.allclose(turn[:, 2], [0, 0, 1], atol=1e-5)
+            assert np.allclose(t_t, tr.pose.t_mm, atol=1e-3)
+            c = -R_t.T @ t_t                                          # camera centre, target frame
+            assert abs(c[1]) < 1e-3 * np.linalg.norm(c) and c[0] > 0
+        else:
+            assert np.allclose(R_t, tr.pose.R, atol=1e-6) and np.allclose(t_t, tr.pose.t_mm, atol=1e-4)
+        radial, tmask = tr.radial_mm(info.src_rows, info.src_cols, spec.keypoints, R_t, t_t)
+        assert np.array_equal(np_(s["target_mask"])[0], tmask) and tmask.sum() > 0
+        assert np_(s["perm"]).tolist() == [0, 1, 2, 3]        # no pair swaps: none of these is discrete
+        assert np.allclose(np_(s["radial"]), np.moveaxis(radial, -1, 0) / 100.0, rtol=1e-4, atol=1e-4)
+        # NOCS of the same points, 0 off the target mask; the visible pixels lie inside the unit box
         nocs = np_(s["nocs"])
         assert (nocs[:, ~tmask] == 0).all() and nocs[:, tmask].min() > -1e-3 and nocs[:, tmask].max() < 1 + 1e-3
         seen[ref.obj_id] += 1
     assert seen[1] >= 2 and seen[2] >= 2
-    assert permuted >= 1          # the canonical order really reorders some cup instances
+
+
+def test_cup_targets_do_not_depend_on_the_unseen_turn_about_its_axis(data, monkeypatch):
+    """Turning the recorded cup poses about the symmetry axis (the same images) leaves every target
+    unchanged; without the canonical pose the radial maps would change."""
+    a = InstanceDataset(data, "train_pbr", [1], crop_size=S)
+    b = InstanceDataset(data, "train_pbr", [1], crop_size=S)
+    rng = np.random.default_rng(4)
+    for i in range(len(b)):
+        phi = rng.uniform(0.5, 2 * np.pi - 0.5)
+        Rz = np.array([[np.cos(phi), -np.sin(phi), 0], [np.sin(phi), np.cos(phi), 0], [0, 0, 1]])
+        b._R[i] = b._R[i] @ Rz
+    for i in range(len(a)):
+        sa, sb = a[i], b[i]
+        assert not np.allclose(np_(sa["R_gt"]), np_(sb["R_gt"]), atol=1e-3)
+        assert np.allclose(np_(sa["radial"]), np_(sb["radial"]), atol=1e-4)
+        assert np.allclose(np_(sa["nocs"]), np_(sb["nocs"]), atol=1e-5)
+    # the same turn with the continuous symmetry removed from models_info does change them
+    for ds in (a, b):
+        monkeypatch.setattr(ds.specs[1].info, "symmetries_continuous", [])
+    assert not np.allclose(np_(a[0]["radial"]), np_(b[0]["radial"]), atol=1e-2)
+
+
+def test_discrete_symmetry_orders_pairs_nearer_first(data, monkeypatch):
+    """With a discrete symmetry instead (a half turn about z, which swaps both keypoint pairs of
+    the cup), the channels of each pair come nearer the camera first, targets in the GT frame."""
+    ds = InstanceDataset(data, "train_pbr", [1], crop_size=S)
+    spec = ds.specs[1]
+    monkeypatch.setattr(spec.info, "symmetries_continuous", [])
+    monkeypatch.setattr(spec.info, "symmetries_discrete", [np.diag([-1.0, -1.0, 1.0, 1.0])])
+    permuted = 0
+    for i in range(len(ds)):
+        s, ref = ds[i], ds.refs[i]
+        tr = Truth(data, ref.scene_id, ref.im_id, ref.gt_id)
+        perm = tr.nearer_first(spec.keypoints, spec.pairs)
+        assert np_(s["perm"]).tolist() == perm
+        assert perm == symmetric_order(spec.keypoints, spec.pairs, tr.pose.R, tr.pose.t_mm).tolist()
+        permuted += perm != [0, 1, 2, 3]
+        info = crop_indices(crop_box(tr.mask, 1.2), S, *tr.mask.shape, tr.cam.K)
+        radial, _ = tr.radial_mm(info.src_rows, info.src_cols, spec.keypoints)
+        assert np.allclose(np_(s["radial"]), np.moveaxis(radial[..., perm], -1, 0) / 100.0, rtol=1e-5, atol=1e-5)
+    assert permuted >= 1          # the order really reorders some instances
 
 
 def test_other_keypoints_are_recomputed_exactly(data, tmp_path):
@@ -294,15 +346,16 @@ def test_other_keypoints_are_recomputed_exactly(data, tmp_path):
     for i in range(0, len(ds), 3):
         s, ref = ds[i], ds.refs[i]
         tr = Truth(data, ref.scene_id, ref.im_id, ref.gt_id)
-        full = gtmaps.radial_map(tr.exr.depth_mm, tr.exr.instance == ref.gt_id + 1, tr.cam.K, tr.pose.R,
-                                 tr.pose.t_mm, new[ref.obj_id])
+        full = gtmaps.radial_map(tr.exr.depth_mm, tr.exr.instance == ref.gt_id + 1, tr.cam.K,
+                                 np_(s["R_target"]).astype(np.float64), np_(s["t_target_mm"]).astype(np.float64),
+                                 new[ref.obj_id])
         info = crop_indices(crop_box(tr.mask), S, *tr.mask.shape, tr.cam.K)
         expect = np.moveaxis(apply_crop(full, info), -1, 0) / 100.0
         assert s["radial"].shape == (5, S, S) and np_(s["perm"]).tolist() == list(range(5))
         assert np.allclose(np_(s["radial"]), expect, rtol=1e-6, atol=1e-6)
 
 
-def test_symmetric_order_does_not_depend_on_the_stored_pair_order(data, tmp_path):
+def test_symmetric_order_does_not_depend_on_the_stored_pair_order(data, tmp_path, monkeypatch):
     """Swapping the cup's stored keypoints 0 <-> 1 (recomputed path) gives the same targets as the
     EXR (rendered order) after the nearer-first reordering."""
     kdir = tmp_path / "swapped"
@@ -313,6 +366,9 @@ def test_symmetric_order_does_not_depend_on_the_stored_pair_order(data, tmp_path
     a = InstanceDataset(data, "train_pbr", [1], crop_size=S)
     b = InstanceDataset(data, "train_pbr", [1], crop_size=S, keypoints_dir=kdir)
     assert a._from_exr[1] and not b._from_exr[1]
+    for ds in (a, b):      # a discrete symmetry, so that the pair order applies (see above)
+        monkeypatch.setattr(ds.specs[1].info, "symmetries_continuous", [])
+        monkeypatch.setattr(ds.specs[1].info, "symmetries_discrete", [np.diag([-1.0, -1.0, 1.0, 1.0])])
     for i in range(len(a)):
         sa, sb = a[i], b[i]
         assert np_(sa["perm"])[:2].tolist() != np_(sb["perm"])[:2].tolist()
@@ -340,7 +396,8 @@ def test_augmentation_is_reproducible_and_leaves_targets_exact(data):
         s, ref = first[i], a.refs[i]
         tr = Truth(data, ref.scene_id, ref.im_id, ref.gt_id)
         spec = a.specs[ref.obj_id]
-        radial, tmask = tr.radial_mm(np_(s["src_rows"]), np_(s["src_cols"]), spec.keypoints)
+        radial, tmask = tr.radial_mm(np_(s["src_rows"]), np_(s["src_cols"]), spec.keypoints,
+                                     np_(s["R_target"]).astype(np.float64), np_(s["t_target_mm"]).astype(np.float64))
         perm = np_(s["perm"])
         assert np.array_equal(np_(s["target_mask"])[0], tmask)           # the GT mask, not the input one
         assert np.allclose(np_(s["radial"]), np.moveaxis(radial[..., perm], -1, 0) / 100, rtol=1e-5, atol=1e-5)
@@ -373,6 +430,20 @@ def test_default_dataloader_batches_and_grouped_sampler(data):
     assert b["input"].shape == (4, 4, S, S) and b["radial"].shape == (4, 4, S, S) and b["K_crop"].shape == (4, 3, 3)
     assert b["obj_id"].dtype == torch.int64 and b["obj_id"].shape == (4,) and b["src_rows"].shape == (4, S)
     assert sum(len(x["index"]) for x in batches) == len(ds)
+    # two images per group: batches mix both, and a cache of two frames still decodes each once
+    mixed = InstanceDataset(data, "train_pbr", crop_size=S, augment={}, cache_frames=2)
+    sampler = ImageGroupedSampler(mixed, seed=4, images_per_group=2)
+    order = list(sampler)
+    assert sorted(order) == list(range(len(ds)))
+    images = [(mixed.refs[i].scene_id, mixed.refs[i].im_id) for i in order]
+    assert len([k for j, k in enumerate(images) if j == 0 or k != images[j - 1]]) > 2    # interleaved
+    assert list(ImageGroupedSampler(mixed, seed=4, images_per_group=2)) == order         # seeded
+    assert ImageGroupedSampler(ds, seed=4, images_per_group=1).__iter__().__next__() == list(ImageGroupedSampler(ds, seed=4))[0]
+    for i in order:
+        mixed[i]
+    assert mixed.cache_stats["misses"] == 2
+    with pytest.raises(DltposeError, match="images_per_group"):
+        ImageGroupedSampler(ds, images_per_group=0)
 
 
 def test_clear_errors(data, tmp_path):
