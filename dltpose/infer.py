@@ -46,6 +46,7 @@ from dltpose.errors import DatasetNotFoundError, DltposeError
 STAGES = ("detect", "network", "dlt", "ransac", "icp")
 SURFACE_SAMPLES = 20_000
 ICP_MAX_POINTS = 2000      # observed points ICP uses per instance (a seeded subset beyond that)
+RANSAC_THRESHOLD_SCALES = (1.0, 2.0, 4.0)   # RANSAC inlier threshold widenings tried in turn
 
 
 # --- the run's networks -------------------------------------------------------------------------
@@ -138,7 +139,7 @@ def pose_from_radial(radial_dm: np.ndarray, crop_mask: np.ndarray, cam_crop: np.
     no consistent sample (counted in ``timings["failed"]``) the start pose is the identity at the
     points' centroid, with ratio 0."""
     from dltpose.dlt import solve_dlt
-    from dltpose.pose import icp, ransac_umeyama
+    from dltpose.pose import icp, ransac_umeyama, umeyama
     sel = np.flatnonzero(crop_mask.ravel())
     if len(sel) < 6:
         return None
@@ -148,15 +149,25 @@ def pose_from_radial(radial_dm: np.ndarray, crop_mask: np.ndarray, cam_crop: np.
     cam = cam_crop.reshape(-1, 3)[sel]
     t1 = time.perf_counter()
     thresh = float(np.clip(0.05 * diameter_mm, 3.0, 15.0))
-    try:
-        rr = ransac_umeyama(obj, cam, thresh, seed=seed)
-        R, t, ratio = rr.R, rr.t, rr.inlier_ratio
-    except ValueError:
-        # No minimal sample agrees (unusable radial maps, e.g. an untrained network): start from
-        # the identity rotation at the observed points' centroid and let ICP try; ratio 0.
+    R = None
+    for scale in RANSAC_THRESHOLD_SCALES:
+        try:
+            rr = ransac_umeyama(obj, cam, scale * thresh, seed=seed)
+        except ValueError:
+            continue
+        # the inlier ratio at the threshold that worked, discounted by how far it was widened
+        R, t, ratio = rr.R, rr.t, rr.inlier_ratio / scale
+        break
+    if R is None:
+        # No minimal sample agrees even at the widest threshold (unusable radial maps, e.g. an
+        # untrained network): the least-squares fit of all pairs is the start for ICP; ratio 0.
         timings["failed"] = timings.get("failed", 0) + 1
-        R, ratio = np.eye(3), 0.0
-        t = cam.mean(axis=0) - (surface.pts.mean(axis=0) if surface is not None else obj.mean(axis=0))
+        ratio = 0.0
+        try:
+            R, t = umeyama(obj, cam)
+        except ValueError:
+            R = np.eye(3)
+            t = cam.mean(axis=0) - (surface.pts.mean(axis=0) if surface is not None else obj.mean(axis=0))
     t2 = time.perf_counter()
     timings["dlt"] += t1 - t0
     timings["ransac"] += t2 - t1
@@ -287,6 +298,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     images = image_list(split_dir, args.targets, dataset_dir, args.split)
     if args.max_images is not None:
         images = images[:args.max_images]
+    sym_axes = {}
+    if args.points is not None and (models_dir / "models_info.json").is_file():
+        from dltpose.bop.models_info import load_models_info
+        sym_axes = {o: i.symmetries_continuous[0] for o, i in load_models_info(models_dir / "models_info.json").items()
+                    if i.symmetries_continuous}
 
     ests, ests0 = [], []
     totals = dict.fromkeys(STAGES, 0.0)
@@ -327,7 +343,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             ests.append(PoseEstimate(sid, im, p.obj_id, p.score, p.R, p.t_mm, dt))
             ests0.append(PoseEstimate(sid, im, p.obj_id, p.score_noicp, p.R_noicp, p.t_noicp_mm, dt))
         if args.points is not None:
-            _save_points(args.points, sid, im, poses, gt[im] if gt else None)
+            _save_points(args.points, sid, im, poses, gt[im] if gt else None, sym_axes)
         if args.overlays is not None:
             drawn = []
             if gt is not None:
@@ -348,9 +364,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _save_points(folder: Path, sid: int, im: int, poses: list[InstancePose], gt_poses) -> None:
+def _save_points(folder: Path, sid: int, im: int, poses: list[InstancePose], gt_poses, sym_axes=None) -> None:
     """Per instance: predicted object points (DLT), camera points and, with ground truth, the
-    true object points R_gt^T (cam - t_gt) of the GT instance whose translation is nearest."""
+    true object points R_gt^T (cam - t_gt) of the GT instance whose translation is nearest; for an
+    object with a continuous symmetry (``sym_axes[obj_id]``, a ContinuousSymmetry) in the canonical
+    frame the network was trained in (:mod:`dltpose.canonical_pose`)."""
+    from dltpose.canonical_pose import canonical_pose
     from dltpose.bop.fileio import atomic_path
     folder.mkdir(parents=True, exist_ok=True)
     for k, p in enumerate(poses):
@@ -360,7 +379,11 @@ def _save_points(folder: Path, sid: int, im: int, poses: list[InstancePose], gt_
             same = [g for g in gt_poses if g.obj_id == p.obj_id]
             if same:
                 g = min(same, key=lambda g: float(np.linalg.norm(g.t_mm - p.t_mm)))
-                d["true_obj_pts_mm"] = (p.cam_pts - g.t_mm) @ g.R
+                R_g, t_g = g.R, g.t_mm
+                sym = (sym_axes or {}).get(p.obj_id)
+                if sym is not None:
+                    R_g, t_g = canonical_pose(R_g, t_g, sym.axis, sym.offset_mm)
+                d["true_obj_pts_mm"] = (p.cam_pts - t_g) @ R_g
         with atomic_path(folder / f"{sid:06d}_{im:06d}_{k:03d}.npz") as tmp:
             with open(tmp, "wb") as fh:
                 np.savez_compressed(fh, **d)
