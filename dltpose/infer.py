@@ -46,7 +46,13 @@ from dltpose.errors import DatasetNotFoundError, DltposeError
 STAGES = ("detect", "network", "dlt", "ransac", "icp")
 SURFACE_SAMPLES = 20_000
 ICP_MAX_POINTS = 2000      # observed points ICP uses per instance (a seeded subset beyond that)
-RANSAC_THRESHOLD_SCALES = (1.0, 2.0, 4.0)   # RANSAC inlier threshold widenings tried in turn
+# RANSAC's inlier threshold and ICP's correspondence distance: fractions of the object's diameter,
+# clipped to ranges in mm. Chosen on a generated validation split (seed 2000, not the test split)
+# with a ResNet-18 trained for 30 min: 10 % / 20 % gave AR 0.435 there, 5 % / 10 % 0.411.
+RANSAC_THRESH_FRACTION = 0.1
+RANSAC_THRESH_RANGE_MM = (3.0, 30.0)
+ICP_MAX_DIST_FRACTION = 0.2
+ICP_MAX_DIST_RANGE_MM = (10.0, 40.0)
 
 
 # --- the run's networks -------------------------------------------------------------------------
@@ -135,9 +141,10 @@ def pose_from_radial(radial_dm: np.ndarray, crop_mask: np.ndarray, cam_crop: np.
 
     radial_dm (N_k, S, S) predicted radial maps (dm); crop_mask (S, S) bool pixels of the instance
     with depth; cam_crop (S, S, 3) their camera-frame points (mm). Returns (R, t, ratio, R0, t0,
-    ratio0, obj_pts, cam_pts, sel), or None when there are fewer than 6 points. When RANSAC finds
-    no consistent sample (counted in ``timings["failed"]``) the start pose is the identity at the
-    points' centroid, with ratio 0."""
+    ratio0, obj_pts, cam_pts, sel), or None when there are fewer than 6 points. RANSAC's inlier
+    threshold is ``RANSAC_THRESH_FRACTION`` of the diameter (clipped, mm); when no minimal sample
+    agrees (counted in ``timings["failed"]``) the start pose is the least-squares Umeyama fit of
+    all pairs, with ratio 0."""
     from dltpose.dlt import solve_dlt
     from dltpose.pose import icp, ransac_umeyama, umeyama
     sel = np.flatnonzero(crop_mask.ravel())
@@ -148,19 +155,13 @@ def pose_from_radial(radial_dm: np.ndarray, crop_mask: np.ndarray, cam_crop: np.
     obj = solve_dlt(radii, keypoints_mm, method="refined")
     cam = cam_crop.reshape(-1, 3)[sel]
     t1 = time.perf_counter()
-    thresh = float(np.clip(0.05 * diameter_mm, 3.0, 15.0))
-    R = None
-    for scale in RANSAC_THRESHOLD_SCALES:
-        try:
-            rr = ransac_umeyama(obj, cam, scale * thresh, seed=seed)
-        except ValueError:
-            continue
-        # the inlier ratio at the threshold that worked, discounted by how far it was widened
-        R, t, ratio = rr.R, rr.t, rr.inlier_ratio / scale
-        break
-    if R is None:
-        # No minimal sample agrees even at the widest threshold (unusable radial maps, e.g. an
-        # untrained network): the least-squares fit of all pairs is the start for ICP; ratio 0.
+    thresh = float(np.clip(RANSAC_THRESH_FRACTION * diameter_mm, *RANSAC_THRESH_RANGE_MM))
+    try:
+        rr = ransac_umeyama(obj, cam, thresh, seed=seed)
+        R, t, ratio = rr.R, rr.t, rr.inlier_ratio
+    except ValueError:
+        # No minimal sample agrees (unusable radial maps, e.g. an untrained network): the
+        # least-squares fit of all pairs is the start for ICP (closer than any fixed guess); ratio 0.
         timings["failed"] = timings.get("failed", 0) + 1
         ratio = 0.0
         try:
@@ -173,8 +174,9 @@ def pose_from_radial(radial_dm: np.ndarray, crop_mask: np.ndarray, cam_crop: np.
     timings["ransac"] += t2 - t1
     R0, t0_, ratio0 = R, t, ratio
     if use_icp and surface is not None:
-        res = icp(surface.pts, surface.normals, cam, R0, t0_, max_dist_mm=float(np.clip(0.1 * diameter_mm, 10, 30)),
-                  tree=surface.tree, seed=seed, max_points=ICP_MAX_POINTS)
+        max_dist = float(np.clip(ICP_MAX_DIST_FRACTION * diameter_mm, *ICP_MAX_DIST_RANGE_MM))
+        res = icp(surface.pts, surface.normals, cam, R0, t0_, max_dist_mm=max_dist, tree=surface.tree, seed=seed,
+                  max_points=ICP_MAX_POINTS)
         R, t, ratio = res.R, res.t, res.fitness
         timings["icp"] += time.perf_counter() - t2
     return R, t, ratio, R0, t0_, ratio0, obj, cam, sel

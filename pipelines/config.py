@@ -121,6 +121,7 @@ SCHEMA: dict[str, Any] = {
         "per_dataset": _bool(False, "one network for all objects instead of one each"),
         "val_fraction": _float(0.1, 0.0, "fraction of scenes held out for validation"),
         "min_visib": _float(0.1, 0.0),
+        "mix_images": _int(8, 1, "a batch mixes the instances of this many images"),
         "augment": _bool(True),
         "pretrained": _str(None, help="local torchvision ResNet state_dict (.pth)", null=True),
         "pseudo_symmetries": _str("none", help="none, auto, or a JSON file"),

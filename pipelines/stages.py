@@ -186,7 +186,7 @@ def _train_plan(ctx: Context) -> Plan:
     args += ["--crop-size", c["crop_size"], "--batch-size", c["batch_size"], "--epochs", c["epochs"]]
     _optional(args, "--max-steps", c["max_steps"])
     args += ["--lr", c["lr"], "--patience", c["patience"], "--val-fraction", c["val_fraction"],
-             "--min-visib", c["min_visib"], "--workers", c["workers"], "--seed", c["seed"],
+             "--min-visib", c["min_visib"], "--mix-images", c["mix_images"], "--workers", c["workers"], "--seed", c["seed"],
              "--pseudo-symmetries", c["pseudo_symmetries"], "--device", ctx.cfg["device"]]
     _optional(args, "--pretrained", c["pretrained"])
     if not c["augment"]:
