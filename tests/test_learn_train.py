@@ -128,6 +128,42 @@ def test_pose_stage_recovers_the_ground_truth_from_exact_radial_maps(data):
     assert done >= 1
 
 
+def test_pose_stage_on_the_cups_canonical_targets_gives_an_equivalent_pose(data):
+    """The cup's exact targets (canonical pose, continuous symmetry about z) through DLT + RANSAC
+    + ICP give the canonical pose, which differs from the GT pose by a turn about the cup's axis
+    only: same axis in the camera, same translation."""
+    from dltpose.crop import CropInfo, backproject_crop
+    from dltpose.dataset import InstanceDataset
+    from dltpose.infer import load_surfaces, pose_from_radial
+    from dltpose.pose import rotation_error_deg
+    ds = InstanceDataset(data / "icbin", "train_pbr", [1], crop_size=64)
+    surf = load_surfaces(data / "icbin" / "models", [1])
+    done = 0
+    for i in range(len(ds)):
+        s = ds[i]
+        m = s["target_mask"][0].numpy() > 0.5
+        if m.sum() < 150:
+            continue
+        depth = s["depth_mm"][0].numpy()
+        info = CropInfo(s["src_rows"].numpy(), s["src_cols"].numpy(), np.zeros(4), s["K_crop"].numpy(), 64)
+        cam = backproject_crop(depth, info, s["K"].numpy().astype(np.float64))
+        tm = dict.fromkeys(("dlt", "ransac", "icp"), 0.0)
+        R, t, _, R0, t0, *_ = pose_from_radial(s["radial"].numpy(), m & (depth > 0), cam, ds.specs[1].keypoints,
+                                               ds.specs[1].info.diameter_mm, surf[1], True, 0, tm)
+        R_c = s["R_target"].numpy().astype(np.float64)
+        R_gt, t_gt = s["R_gt"].numpy().astype(np.float64), s["t_gt_mm"].numpy().astype(np.float64)
+        # RANSAC-Umeyama on the DLT's points: the canonical pose itself
+        assert rotation_error_deg(R0, R_c) < 1.0 and np.linalg.norm(t0 - t_gt) < 2.0
+        # ICP may slide about the axis (the cup is the same there): same axis, same translation
+        for Rx, tx in ((R0, t0), (R, t)):
+            assert np.degrees(np.arccos(np.clip((Rx @ [0, 0, 1]) @ (R_gt @ [0, 0, 1]), -1, 1))) < 1.5
+            assert np.linalg.norm(tx - t_gt) < 2.0
+        done += 1
+        if done == 3:
+            break
+    assert done >= 1
+
+
 def test_inference_writes_a_bop_csv_that_the_evaluation_scores(data, tmp_path):
     r = train(data, tmp_path / "run", "--epochs", "1", "--max-steps", "2")
     assert r.returncode == 0, r.stderr[-3000:]
