@@ -103,14 +103,16 @@ def test_torchrun_ddp_on_cpu_with_two_processes(data, tmp_path):
     assert r.stdout.count("trained obj_000002") == 1          # rank 0 reports, once
 
 
-def test_pose_stage_recovers_the_ground_truth_from_exact_radial_maps(data):
-    """Radial targets (exact, from the EXR) through DLT + RANSAC + ICP give the GT pose."""
-    from dltpose.crop import backproject_crop
+def exact_pose_stage(data: Path, obj_id: int, n: int = 3):
+    """Up to n samples of ``obj_id`` with >= 150 target pixels, each with the pose stage (DLT +
+    RANSAC + ICP) run on its exact radial targets put back in the stored keypoint order:
+    yields (sample, (R, t, ratio, R0, t0, ...)). At least one is required."""
+    from dltpose.crop import CropInfo, backproject_crop
     from dltpose.dataset import InstanceDataset
     from dltpose.infer import load_surfaces, pose_from_radial
-    from dltpose.pose import rotation_error_deg
-    ds = InstanceDataset(data / "icbin", "train_pbr", [2], crop_size=64)
-    surf = load_surfaces(data / "icbin" / "models", [2])
+    ds = InstanceDataset(data / "icbin", "train_pbr", [obj_id], crop_size=64)
+    surf = load_surfaces(data / "icbin" / "models", [obj_id])
+    spec = ds.specs[obj_id]
     done = 0
     for i in range(len(ds)):
         s = ds[i]
@@ -118,45 +120,33 @@ def test_pose_stage_recovers_the_ground_truth_from_exact_radial_maps(data):
         if m.sum() < 150:
             continue
         depth = s["depth_mm"][0].numpy()
-        from dltpose.crop import CropInfo
         info = CropInfo(s["src_rows"].numpy(), s["src_cols"].numpy(), np.zeros(4), s["K_crop"].numpy(), 64)
         cam = backproject_crop(depth, info, s["K"].numpy().astype(np.float64))
-        perm = s["perm"].numpy()
         radial = np.empty_like(s["radial"].numpy())
-        radial[perm] = s["radial"].numpy()            # back to the raw keypoint order
+        radial[s["perm"].numpy()] = s["radial"].numpy()            # back to the stored keypoint order
         tm = dict.fromkeys(("dlt", "ransac", "icp"), 0.0)
-        R, t, *_ = pose_from_radial(radial, m & (depth > 0), cam, ds.specs[2].keypoints, ds.specs[2].info.diameter_mm,
-                                    surf[2], True, 0, tm)
-        R_gt, t_gt = s["R_gt"].numpy().astype(np.float64), s["t_gt_mm"].numpy().astype(np.float64)
-        assert np.linalg.norm(t - t_gt) < 2.0 and rotation_error_deg(R, R_gt) < 1.0
+        yield s, pose_from_radial(radial, m & (depth > 0), cam, spec.keypoints, spec.info.diameter_mm,
+                                  surf[obj_id], True, 0, tm)
         done += 1
-        if done == 3:
+        if done == n:
             break
     assert done >= 1
+
+
+def test_pose_stage_recovers_the_ground_truth_from_exact_radial_maps(data):
+    """Radial targets (exact, from the EXR) through DLT + RANSAC + ICP give the GT pose."""
+    from dltpose.pose import rotation_error_deg
+    for s, (R, t, *_) in exact_pose_stage(data, 2):
+        R_gt, t_gt = s["R_gt"].numpy().astype(np.float64), s["t_gt_mm"].numpy().astype(np.float64)
+        assert np.linalg.norm(t - t_gt) < 2.0 and rotation_error_deg(R, R_gt) < 1.0
 
 
 def test_pose_stage_on_the_cups_canonical_targets_gives_an_equivalent_pose(data):
     """The cup's exact targets (canonical pose, continuous symmetry about z) through DLT + RANSAC
     + ICP give the canonical pose, which differs from the GT pose by a turn about the cup's axis
     only: same axis in the camera, same translation."""
-    from dltpose.crop import CropInfo, backproject_crop
-    from dltpose.dataset import InstanceDataset
-    from dltpose.infer import load_surfaces, pose_from_radial
     from dltpose.pose import rotation_error_deg
-    ds = InstanceDataset(data / "icbin", "train_pbr", [1], crop_size=64)
-    surf = load_surfaces(data / "icbin" / "models", [1])
-    done = 0
-    for i in range(len(ds)):
-        s = ds[i]
-        m = s["target_mask"][0].numpy() > 0.5
-        if m.sum() < 150:
-            continue
-        depth = s["depth_mm"][0].numpy()
-        info = CropInfo(s["src_rows"].numpy(), s["src_cols"].numpy(), np.zeros(4), s["K_crop"].numpy(), 64)
-        cam = backproject_crop(depth, info, s["K"].numpy().astype(np.float64))
-        tm = dict.fromkeys(("dlt", "ransac", "icp"), 0.0)
-        R, t, _, R0, t0, *_ = pose_from_radial(s["radial"].numpy(), m & (depth > 0), cam, ds.specs[1].keypoints,
-                                               ds.specs[1].info.diameter_mm, surf[1], True, 0, tm)
+    for s, (R, t, _, R0, t0, *_) in exact_pose_stage(data, 1):
         R_c = s["R_target"].numpy().astype(np.float64)
         R_gt, t_gt = s["R_gt"].numpy().astype(np.float64), s["t_gt_mm"].numpy().astype(np.float64)
         # RANSAC-Umeyama on the DLT's points: the canonical pose itself
@@ -165,10 +155,6 @@ def test_pose_stage_on_the_cups_canonical_targets_gives_an_equivalent_pose(data)
         for Rx, tx in ((R0, t0), (R, t)):
             assert np.degrees(np.arccos(np.clip((Rx @ [0, 0, 1]) @ (R_gt @ [0, 0, 1]), -1, 1))) < 1.5
             assert np.linalg.norm(tx - t_gt) < 2.0
-        done += 1
-        if done == 3:
-            break
-    assert done >= 1
 
 
 def test_inference_writes_a_bop_csv_that_the_evaluation_scores(data, tmp_path):
