@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from dltpose.bop.models_info import ModelInfo
 from dltpose.symmetry import rotation_about
 
 
@@ -65,6 +66,15 @@ def canonical_pose(R: np.ndarray, t_mm: np.ndarray, axis: np.ndarray, offset_mm:
     o = np.asarray(offset_mm, dtype=np.float64).reshape(3)
     Q = rotation_about(axis, canonical_angle(R, t, axis, o))
     return R @ Q, t + R @ (o - Q @ o)
+
+
+def target_pose(info: ModelInfo, R: np.ndarray, t_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The pose an object's dense targets are computed in: :func:`canonical_pose` about the first
+    continuous symmetry that ``info`` (models_info) lists, else (R, t_mm) itself (float64)."""
+    if info.symmetries_continuous:
+        s = info.symmetries_continuous[0]
+        return canonical_pose(R, t_mm, s.axis, s.offset_mm)
+    return np.asarray(R, dtype=np.float64), np.asarray(t_mm, dtype=np.float64)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -54,7 +54,7 @@ from dltpose.bop.gt_exr import GtFrame, read_gt_exr
 from dltpose.bop.images import read_depth, read_rgb
 from dltpose.bop.models_info import ModelInfo, load_models_info
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
-from dltpose.canonical_pose import canonical_pose
+from dltpose.canonical_pose import target_pose
 from dltpose.crop import CropInfo, apply_crop, backproject_crop, crop_box, crop_indices, normalise_input
 from dltpose.errors import BopFormatError, DatasetNotFoundError, DltposeError
 from dltpose.keypoints import load_keypoints, symmetric_order
@@ -80,13 +80,9 @@ class ObjectSpec:
         return bool(self.info.symmetries_continuous)
 
     def target_pose(self, R: np.ndarray, t_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The pose the dense targets are computed with: for a continuous symmetry the canonical
-        representative (:func:`dltpose.canonical_pose.canonical_pose`, about the first listed
-        axis), else (R, t_mm) itself. Model -> camera, mm."""
-        if self.continuous:
-            s = self.info.symmetries_continuous[0]
-            return canonical_pose(R, t_mm, s.axis, s.offset_mm)
-        return np.asarray(R, dtype=np.float64), np.asarray(t_mm, dtype=np.float64)
+        """The pose the dense targets are computed with
+        (:func:`dltpose.canonical_pose.target_pose`). Model -> camera, mm."""
+        return target_pose(self.info, R, t_mm)
 
     def channel_order(self, R: np.ndarray, t_mm: np.ndarray) -> np.ndarray:
         """(N_k,) permutation of the radial channels for the target pose (R, t_mm):

@@ -300,11 +300,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     images = image_list(split_dir, args.targets, dataset_dir, args.split)
     if args.max_images is not None:
         images = images[:args.max_images]
-    sym_axes = {}
+    infos = {}
     if args.points is not None and (models_dir / "models_info.json").is_file():
         from dltpose.bop.models_info import load_models_info
-        sym_axes = {o: i.symmetries_continuous[0] for o, i in load_models_info(models_dir / "models_info.json").items()
-                    if i.symmetries_continuous}
+        infos = load_models_info(models_dir / "models_info.json")
 
     ests, ests0 = [], []
     totals = dict.fromkeys(STAGES, 0.0)
@@ -345,7 +344,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             ests.append(PoseEstimate(sid, im, p.obj_id, p.score, p.R, p.t_mm, dt))
             ests0.append(PoseEstimate(sid, im, p.obj_id, p.score_noicp, p.R_noicp, p.t_noicp_mm, dt))
         if args.points is not None:
-            _save_points(args.points, sid, im, poses, gt[im] if gt else None, sym_axes)
+            _save_points(args.points, sid, im, poses, gt[im] if gt else None, infos)
         if args.overlays is not None:
             drawn = []
             if gt is not None:
@@ -366,12 +365,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-def _save_points(folder: Path, sid: int, im: int, poses: list[InstancePose], gt_poses, sym_axes=None) -> None:
+def _save_points(folder: Path, sid: int, im: int, poses: list[InstancePose], gt_poses, infos=None) -> None:
     """Per instance: predicted object points (DLT), camera points and, with ground truth, the
-    true object points R_gt^T (cam - t_gt) of the GT instance whose translation is nearest; for an
-    object with a continuous symmetry (``sym_axes[obj_id]``, a ContinuousSymmetry) in the canonical
-    frame the network was trained in (:mod:`dltpose.canonical_pose`)."""
-    from dltpose.canonical_pose import canonical_pose
+    true object points R^T (cam - t) of the GT instance whose translation is nearest, in the frame
+    the network was trained in (:func:`dltpose.canonical_pose.target_pose` of ``infos[obj_id]``,
+    models_info; the GT pose for objects it does not list)."""
+    from dltpose.canonical_pose import target_pose
     from dltpose.bop.fileio import atomic_path
     folder.mkdir(parents=True, exist_ok=True)
     for k, p in enumerate(poses):
@@ -381,10 +380,8 @@ def _save_points(folder: Path, sid: int, im: int, poses: list[InstancePose], gt_
             same = [g for g in gt_poses if g.obj_id == p.obj_id]
             if same:
                 g = min(same, key=lambda g: float(np.linalg.norm(g.t_mm - p.t_mm)))
-                R_g, t_g = g.R, g.t_mm
-                sym = (sym_axes or {}).get(p.obj_id)
-                if sym is not None:
-                    R_g, t_g = canonical_pose(R_g, t_g, sym.axis, sym.offset_mm)
+                info = (infos or {}).get(p.obj_id)
+                R_g, t_g = (g.R, g.t_mm) if info is None else target_pose(info, g.R, g.t_mm)
                 d["true_obj_pts_mm"] = (p.cam_pts - t_g) @ R_g
         with atomic_path(folder / f"{sid:06d}_{im:06d}_{k:03d}.npz") as tmp:
             with open(tmp, "wb") as fh:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from dltpose.canonical_pose import canonical_angle, canonical_pose, reference_direction
+from dltpose.canonical_pose import canonical_angle, canonical_pose, reference_direction, target_pose
 
 
 def Rz(deg: float) -> np.ndarray:
@@ -53,3 +53,17 @@ def test_invariant_to_the_turn_and_same_surface(seed):
     d = -Rc.T @ tc - o
     u = reference_direction(axis)
     assert abs(d @ np.cross(axis, u)) < 1e-6 and d @ u > 0
+
+
+def test_target_pose_follows_models_info():
+    from dltpose.bop.models_info import ContinuousSymmetry
+    from dltpose.builtin_models import ICBIN_MODELS_DIR
+    from dltpose.bop.models_info import load_models_info
+    infos = load_models_info(ICBIN_MODELS_DIR / "models_info.json")
+    R, t = Rotation.random(random_state=3).as_matrix(), np.array([20.0, -40.0, 700.0])
+    Rc, tc = target_pose(infos[1], R, t)                      # the cup: continuous about z
+    assert np.allclose(Rc, canonical_pose(R, t, np.array([0.0, 0.0, 1.0]), np.zeros(3))[0])
+    assert np.allclose(tc, t)
+    R2, t2 = target_pose(infos[2], R, t)                      # the carton: no symmetry
+    assert np.array_equal(R2, R) and np.array_equal(t2, t)
+    assert isinstance(infos[1].symmetries_continuous[0], ContinuousSymmetry)
