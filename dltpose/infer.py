@@ -51,8 +51,20 @@ ICP_MAX_POINTS = 2000      # observed points ICP uses per instance (a seeded sub
 # with a ResNet-18 trained for 30 min: 10 % / 20 % gave AR 0.435 there, 5 % / 10 % 0.411.
 RANSAC_THRESH_FRACTION = 0.1
 RANSAC_THRESH_RANGE_MM = (3.0, 30.0)
+RANSAC_MAX_POINTS = 500       # pairs that score the hypotheses (all pairs refit)
 ICP_MAX_DIST_FRACTION = 0.2
 ICP_MAX_DIST_RANGE_MM = (10.0, 40.0)
+# ICP also starts from the RANSAC pose turned by the shape's half-turns (dltpose.icp_starts) and
+# keeps the start that fits the depth best; all matches within the distance count (no trimming).
+# Both chosen on the same validation split with the 24-min ResNet-18: AR 0.41 -> 0.48 (no trim)
+# -> 0.69 (and the turns); the test split was not looked at.
+ICP_HALF_TURNS = True
+ICP_TRIM_FRACTION = 1.0
+ICP_MAX_ITERATIONS = 30
+ICP_COARSE_POINTS = 500
+# Nearest-sample lookup voxels: the model's extent / 100, clipped to this range (mm).
+GRID_VOXELS_PER_DIAMETER = 100.0
+GRID_VOXEL_RANGE_MM = (1.0, 4.0)
 
 
 # --- the run's networks -------------------------------------------------------------------------
@@ -100,21 +112,32 @@ def load_pose_models(run: Path, device: torch.device) -> dict[int, PoseModel]:
 
 @dataclass
 class SurfaceModel:
-    """Model surface samples, normals and KD-tree (object frame, mm) for ICP and overlays."""
+    """Model surface samples and normals (object frame, mm), their nearest-sample lookup
+    (:class:`dltpose.nearest_grid.NearestGrid`) for ICP and the half-turns whose ICP starts are
+    tried too (:func:`dltpose.icp_starts.half_turns`)."""
     pts: np.ndarray
     normals: np.ndarray
     tree: object
+    turns: list = field(default_factory=list)
 
 
-def load_surfaces(models_dir: Path, obj_ids, seed: int = 0) -> dict[int, SurfaceModel]:
-    from scipy.spatial import cKDTree
-
+def load_surfaces(models_dir: Path, obj_ids, seed: int = 0, infos: dict | None = None) -> dict[int, SurfaceModel]:
+    """``{obj_id: SurfaceModel}`` from ``models_dir`` (BOP models, mm); ``infos`` the parsed
+    models_info (symmetries decide the half-turns; None: read ``models_info.json`` when there)."""
+    from dltpose.icp_starts import half_turns
+    from dltpose.nearest_grid import NearestGrid
     from dltpose.shape import sample_surface
+    if infos is None and (Path(models_dir) / "models_info.json").is_file():
+        from dltpose.bop.models_info import load_models_info
+        infos = load_models_info(Path(models_dir) / "models_info.json")
     out = {}
     for o in obj_ids:
         mesh = load_model(layout.model_path(models_dir, o))
         p, n = sample_surface(mesh, SURFACE_SAMPLES, seed=seed, return_normals=True)
-        out[o] = SurfaceModel(p, n, cKDTree(p))
+        span = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0)))
+        voxel = float(np.clip(span / GRID_VOXELS_PER_DIAMETER, *GRID_VOXEL_RANGE_MM))
+        grid = NearestGrid(p, voxel, ICP_MAX_DIST_RANGE_MM[1] + voxel)
+        out[o] = SurfaceModel(p, n, grid, half_turns(p, (infos or {}).get(o)) if ICP_HALF_TURNS else [])
     return out
 
 
@@ -157,7 +180,7 @@ def pose_from_radial(radial_dm: np.ndarray, crop_mask: np.ndarray, cam_crop: np.
     t1 = time.perf_counter()
     thresh = float(np.clip(RANSAC_THRESH_FRACTION * diameter_mm, *RANSAC_THRESH_RANGE_MM))
     try:
-        rr = ransac_umeyama(obj, cam, thresh, seed=seed)
+        rr = ransac_umeyama(obj, cam, thresh, seed=seed, max_points=RANSAC_MAX_POINTS)
         R, t, ratio = rr.R, rr.t, rr.inlier_ratio
     except ValueError:
         # No minimal sample agrees (unusable radial maps, e.g. an untrained network): the
@@ -175,8 +198,11 @@ def pose_from_radial(radial_dm: np.ndarray, crop_mask: np.ndarray, cam_crop: np.
     R0, t0_, ratio0 = R, t, ratio
     if use_icp and surface is not None:
         max_dist = float(np.clip(ICP_MAX_DIST_FRACTION * diameter_mm, *ICP_MAX_DIST_RANGE_MM))
+        from dltpose.icp_starts import turned_starts
         res = icp(surface.pts, surface.normals, cam, R0, t0_, max_dist_mm=max_dist, tree=surface.tree, seed=seed,
-                  max_points=ICP_MAX_POINTS)
+                  max_points=ICP_MAX_POINTS, trim_fraction=ICP_TRIM_FRACTION, max_iterations=ICP_MAX_ITERATIONS,
+                  coarse_points=ICP_COARSE_POINTS,
+                  alternatives=turned_starts(R0, t0_, surface.turns))
         R, t, ratio = res.R, res.t, res.fitness
         timings["icp"] += time.perf_counter() - t2
     return R, t, ratio, R0, t0_, ratio0, obj, cam, sel

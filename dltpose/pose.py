@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -160,7 +161,11 @@ def _triangle_ok(tri_o: np.ndarray, tri_c: np.ndarray, thresh: float) -> np.ndar
     # up to noise / height, so such samples cannot win and are skipped.
     min_h = 0.5 * thresh
     for e, l in ((eo, lo), (ec, lc)):
-        area2 = np.linalg.norm(np.cross(e[:, 0], e[:, 1]), axis=1)
+        a, b = e[:, 0], e[:, 1]
+        cx = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+        cy = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+        cz = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+        area2 = np.sqrt(cx * cx + cy * cy + cz * cz)
         ok &= area2 >= min_h * np.maximum(l.max(axis=1), 1e-300)
         ok &= area2 > 0
     return ok
@@ -173,7 +178,10 @@ def _draw_samples(rng: np.random.Generator, obj: np.ndarray, cam: np.ndarray, n_
     found, have, drawn = [], 0, 0
     limit = max(2000, 200 * n_wanted)   # give up on data where almost no sample passes
     while have < n_wanted and drawn < limit:
-        k = 4 * (n_wanted - have) + 32
+        # Draw enough for the pass rate seen so far (at least 1/64 assumed): on poor surface
+        # estimates few triangles pass, and many small draws cost more than one large one.
+        rate = max(have / drawn, 1.0 / 64.0) if drawn else 0.25
+        k = min(int(math.ceil(1.5 * (n_wanted - have) / rate)) + 32, max(limit - drawn, 32))
         idx = rng.integers(0, n, size=(k, 3))
         idx = idx[_triangle_ok(obj[idx], cam[idx], thresh)]
         found.append(idx)
@@ -189,7 +197,7 @@ def _sq_residuals(R: np.ndarray, t: np.ndarray, obj: np.ndarray, cam: np.ndarray
 
 def ransac_umeyama(obj_pts: np.ndarray, cam_pts: np.ndarray, inlier_thresh_mm: float,
                    iterations: int = 256, seed: int = 0, confidence: float = 0.999,
-                   refit_iterations: int = 4) -> RansacResult:
+                   refit_iterations: int = 4, max_points: int | None = None) -> RansacResult:
     """Robust model-to-camera pose from paired 3D points by RANSAC over minimal Umeyama fits.
 
     obj_pts: (N, 3) object-frame points, mm (in DLTPose: the per-pixel surface-point
@@ -203,6 +211,9 @@ def ransac_umeyama(obj_pts: np.ndarray, cam_pts: np.ndarray, inlier_thresh_mm: f
     refit_iterations: most Umeyama refits on the inliers after the best hypothesis; refitting
     stops once the inlier set stops changing or a refit would raise the truncated squared
     error sum_i min(r_i^2, thresh^2).
+    max_points: draw and score the hypotheses on a seeded random subset of at most this many
+    pairs (None: all); the refits, inliers and ratio always use all pairs. A few hundred pairs
+    rank hypotheses as well as thousands, at a fraction of the cost.
 
     Minimal samples of 3 pairs are screened first (no collinear triangles, and side lengths
     must agree between the frames within 2 * threshold). Hypotheses come from
@@ -226,6 +237,11 @@ def ransac_umeyama(obj_pts: np.ndarray, cam_pts: np.ndarray, inlier_thresh_mm: f
     if iterations < 1:
         raise ValueError(f"iterations must be at least 1, got {iterations}")
     tau2 = float(inlier_thresh_mm) ** 2
+    rng = np.random.default_rng(seed)
+    obj_all, cam_all = obj, cam
+    if max_points is not None and n > max_points:
+        keep = np.sort(rng.choice(n, size=int(max_points), replace=False))
+        obj, cam, n = obj[keep], cam[keep], int(max_points)
 
     # Centre both sets: the expanded squared residual below subtracts large terms, and small
     # coordinates keep that cancellation harmless in float64.
@@ -236,7 +252,6 @@ def ransac_umeyama(obj_pts: np.ndarray, cam_pts: np.ndarray, inlier_thresh_mm: f
     feats_t = np.concatenate([(c[:, :, None] * o[:, None, :]).reshape(n, 9), c, o], axis=1).T.copy()
     base = np.einsum("ij,ij->i", c, c) + np.einsum("ij,ij->i", o, o)
 
-    rng = np.random.default_rng(seed)
     chunk = max(1, min(_CHUNK_HYPOTHESES, _CHUNK_PAIRS // n))
     best = (-1, np.inf, None, None)            # (count, truncated cost, R, t) in centred frame
     scored = 0
@@ -275,6 +290,7 @@ def ransac_umeyama(obj_pts: np.ndarray, cam_pts: np.ndarray, inlier_thresh_mm: f
 
     R = best[2]
     t = best[3] + mc - R @ mo
+    obj, cam, n = obj_all, cam_all, len(obj_all)
     d2 = _sq_residuals(R, t, obj, cam)
     inl = d2 < tau2
     cost = float(np.minimum(d2, tau2).sum())
@@ -319,7 +335,8 @@ class IcpResult:
     points counted. iterations: ICP updates applied. converged: True when the update computed
     at the returned pose fell below both tolerances (that last, negligible update is not
     applied); False when max_iterations ran out or fewer than 6 matches were left (R, t are
-    then the last pose reached, possibly the start).
+    then the last pose reached, possibly the start). start: which starting pose the result
+    came from (0: ``R0, t0``; k: ``alternatives[k - 1]``).
     """
     R: np.ndarray
     t: np.ndarray
@@ -328,6 +345,7 @@ class IcpResult:
     inliers: np.ndarray
     iterations: int
     converged: bool
+    start: int = 0
 
 
 def _skew(w: np.ndarray) -> np.ndarray:
@@ -354,34 +372,142 @@ def _orthonormalise(R: np.ndarray) -> np.ndarray:
     return U @ Vt
 
 
-def _point_to_plane_step(q: np.ndarray, m: np.ndarray, nrm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Small motion (w rad (3,), dt mm (3,)) of the points q (n, 3) in the object frame,
-    q -> q + w x q + dt, minimising sum (n_i . (q_i' - m_i))^2 for matched model points m and
-    unit normals nrm, from the linearised 6x6 normal equations."""
-    r = np.einsum("ij,ij->i", q - m, nrm)
+def _point_to_plane_steps(q: np.ndarray, m: np.ndarray, nrm: np.ndarray, use: np.ndarray
+                          ) -> tuple[np.ndarray, np.ndarray]:
+    """Small motions (w rad (S, 3), dt mm (S, 3)) of S point sets q (S, n, 3) in the object
+    frame, q -> q + w x q + dt, each minimising sum over its used points (``use`` (S, n) bool)
+    of (n_i . (q_i' - m_i))^2 for matched model points m and unit normals nrm (S, n, 3), from
+    the linearised 6x6 normal equations."""
+    wgt = use.astype(np.float64)
+    cnt = np.maximum(wgt.sum(axis=1), 1.0)
+    r = ((q - m) * nrm).sum(axis=2) * wgt
     # Rotating about the centroid instead of the origin, with the rotation columns scaled to
     # mm, keeps the system well conditioned; the damping only resolves sliding directions
     # (e.g. along a cylinder's axis) that the matched surface leaves unconstrained.
-    cen = q.mean(axis=0)
-    qc = q - cen
-    scale = max(float(np.sqrt(np.einsum("ij,ij->", qc, qc) / len(qc))), 1e-9)
-    J = np.empty((len(q), 6))
-    J[:, :3] = np.cross(qc, nrm) / scale
-    J[:, 3:] = nrm
-    A = J.T @ J
-    b = -(J.T @ r)
-    A[np.diag_indices(6)] += 1e-9 * np.trace(A) / 6.0 + 1e-300
-    x = np.linalg.solve(A, b)
-    w = x[:3] / scale
-    dt = x[3:] - np.cross(w, cen)        # back from the centroid to the object-frame origin
+    cen = (wgt[:, None, :] @ q)[:, 0, :] / cnt[:, None]
+    qc = (q - cen[:, None, :]) * wgt[..., None]
+    scale = np.maximum(np.sqrt((qc * qc).sum(axis=(1, 2)) / cnt), 1e-9)
+    J = np.empty(q.shape[:2] + (6,))
+    # qc x nrm, written out: np.cross costs more than the rest of the step on ~1000 points.
+    J[..., 0] = qc[..., 1] * nrm[..., 2] - qc[..., 2] * nrm[..., 1]
+    J[..., 1] = qc[..., 2] * nrm[..., 0] - qc[..., 0] * nrm[..., 2]
+    J[..., 2] = qc[..., 0] * nrm[..., 1] - qc[..., 1] * nrm[..., 0]
+    J[..., :3] *= (1.0 / scale)[:, None, None]
+    J[..., 3:] = nrm * wgt[..., None]
+    Jt = np.transpose(J, (0, 2, 1))
+    A = Jt @ J
+    b = -(Jt @ r[..., None])[..., 0]
+    tr = np.trace(A, axis1=1, axis2=2)
+    A[:, np.arange(6), np.arange(6)] += (1e-9 * tr / 6.0 + 1e-300)[:, None]
+    x = np.linalg.solve(A, b[..., None])[..., 0]
+    w = x[:, :3] / scale[:, None]
+    dt = x[:, 3:] - np.cross(w, cen)     # back from the centroid to the object-frame origin
     return w, dt
+
+
+def _rotations_from_axis_angles(w: np.ndarray) -> np.ndarray:
+    """(S, 3, 3) rotations of the axis-angle vectors w (S, 3), rad (Rodrigues)."""
+    theta = np.linalg.norm(w, axis=1)
+    K = np.zeros((len(w), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    small = theta < 1e-12
+    th = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0, np.sin(th) / th)
+    b = np.where(small, 0.0, (1.0 - np.cos(th)) / th ** 2)
+    return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
+
+
+def _orthonormalise_all(R: np.ndarray) -> np.ndarray:
+    U, _, Vt = np.linalg.svd(R)
+    flip = np.linalg.det(U) * np.linalg.det(Vt) < 0
+    if flip.any():
+        U = U.copy()
+        U[flip, :, 2] *= -1.0
+    return U @ Vt
+
+
+def _icp_stage(pts: np.ndarray, model: np.ndarray, normals: np.ndarray, tree, R: np.ndarray, t: np.ndarray,
+               limit: int, max_dist: float, ub: float, trim_fraction: float, rot_tol: float, trans_tol: float,
+               workers: int):
+    """ICP updates of S poses (R (S, 3, 3), t (S, 3)) at once on the same observed points
+    ``pts`` (n, 3): each pose stops when its update falls below the tolerances (that update is
+    not applied), when fewer than 6 matches are left, or after ``limit`` updates. Returns
+    (R, t, updates (S,), small (S,) bool, q (S, n, 3), d (S, n), j (S, n)), the last three the
+    object-frame points and their matches at the returned poses. All starts go through one
+    nearest-neighbour query and one batched solve per iteration, so trying several starts costs
+    far less than running ICP several times."""
+    S, n = len(R), len(pts)
+    R, t = R.copy(), t.copy()
+    its = np.zeros(S, dtype=np.int64)
+    small = np.zeros(S, dtype=bool)
+    active = np.ones(S, dtype=bool)
+    q = np.empty((S, n, 3))
+    d = np.empty((S, n))
+    j = np.empty((S, n), dtype=np.int64)
+    stale = np.ones(S, dtype=bool)              # q, d, j not yet at the current pose
+    while True:
+        upd = np.flatnonzero(active & stale)
+        if len(upd):
+            # camera -> object frame: R^T (p - t), row-wise
+            qa = (pts[None] - t[upd, None, :]) @ R[upd]
+            da, ja = tree.query(qa.reshape(-1, 3), distance_upper_bound=ub, workers=workers)
+            q[upd], d[upd], j[upd] = qa, da.reshape(len(upd), n), ja.reshape(len(upd), n)
+            stale[upd] = False
+        live = np.flatnonzero(active & (its < limit))
+        if len(live) == 0:
+            break
+        ok = d[live] <= max_dist
+        n_ok = ok.sum(axis=1)
+        few = n_ok < 6
+        if few.any():
+            active[live[few]] = False
+            live, ok, n_ok = live[~few], ok[~few], n_ok[~few]
+            if len(live) == 0:
+                break
+        if trim_fraction < 1.0:
+            for r_, s_ in enumerate(live):
+                keep = int(math.ceil(trim_fraction * n_ok[r_]))
+                if keep < n_ok[r_]:
+                    ok[r_] &= d[s_] <= np.partition(d[s_][ok[r_]], keep - 1)[keep - 1]
+        jj = np.where(ok, j[live], 0)
+        w, dt = _point_to_plane_steps(q[live], model[jj], normals[jj], ok)
+        done = (np.linalg.norm(w, axis=1) < rot_tol) & (np.linalg.norm(dt, axis=1) < trans_tol)
+        small[live[done]] = True
+        active[live[done]] = False
+        go = live[~done]
+        if len(go):
+            # The step moves the object-frame points: q' = dR q + dt. As the inverse pose
+            # that is R' = R dR^T and t' = t - R' dt.
+            Rn = _orthonormalise_all(R[go] @ np.transpose(_rotations_from_axis_angles(w[~done]), (0, 2, 1)))
+            R[go] = Rn
+            t[go] = t[go] - (Rn @ dt[~done][..., None])[..., 0]
+            its[go] += 1
+            stale[go] = True
+    if stale.any():
+        upd = np.flatnonzero(stale)
+        qa = (pts[None] - t[upd, None, :]) @ R[upd]
+        da, ja = tree.query(qa.reshape(-1, 3), distance_upper_bound=ub, workers=workers)
+        q[upd], d[upd], j[upd] = qa, da.reshape(len(upd), n), ja.reshape(len(upd), n)
+    return R, t, its, small, q, d, j
+
+
+def _check_pose(R0: np.ndarray, t0: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
+    R = np.asarray(R0, dtype=np.float64)
+    t = np.asarray(t0, dtype=np.float64).reshape(-1)
+    if R.shape != (3, 3) or t.shape != (3,):
+        raise ValueError(f"{name}: R must be (3, 3) and t (3,), got {R.shape} and {t.shape}")
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+        raise ValueError(f"{name}: R must be a rotation matrix (orthonormal, det +1)")
+    return _orthonormalise(R), t
 
 
 def icp(model_pts: np.ndarray, model_normals: np.ndarray, observed_pts: np.ndarray,
         R0: np.ndarray, t0: np.ndarray, *, max_iterations: int = 30, max_dist_mm: float = 20.0,
         trim_fraction: float = 0.8, fitness_dist_mm: float = 5.0, rot_tol_rad: float = 5e-4,
         trans_tol_mm: float = 5e-2, coarse_points: int | None = 1000, max_points: int | None = None,
-        seed: int = 0, tree: cKDTree | None = None, workers: int = 1) -> IcpResult:
+        seed: int = 0, tree=None, workers: int = 1,
+        alternatives: Sequence[tuple[np.ndarray, np.ndarray]] = ()) -> IcpResult:
     """Refine a model-to-camera pose by trimmed point-to-plane ICP.
 
     model_pts: (M, 3) points on the model surface, object frame, mm (e.g.
@@ -392,7 +518,7 @@ def icp(model_pts: np.ndarray, model_normals: np.ndarray, observed_pts: np.ndarr
     back-projected depth). R0 (3, 3), t0 (3,) mm: the starting pose, x_cam = R0 @ x_obj + t0
     (a rotation; re-orthonormalised). Keyword arguments:
 
-    - max_iterations: most ICP updates, both stages together.
+    - max_iterations: most ICP updates, both stages together (per start).
     - max_dist_mm: matches farther than this (mm) from their nearest model point are dropped,
       each iteration (gross outliers, background); must exceed the start pose's error.
     - trim_fraction: of the matches left, only this fraction with the smallest distances is
@@ -408,16 +534,25 @@ def icp(model_pts: np.ndarray, model_normals: np.ndarray, observed_pts: np.ndarr
     - max_points: the fine stage uses a random subset of at most this many points (None: all).
       The fitness is always measured on all observed points.
     - seed: seeds those subsets; same inputs and seed, identical result.
-    - tree: a ``cKDTree(model_pts)`` built beforehand, to reuse across calls for one model.
+    - tree: the nearest-neighbour structure of model_pts, built beforehand to reuse across calls
+      for one model: a ``cKDTree(model_pts)`` (exact) or a
+      :class:`dltpose.nearest_grid.NearestGrid` (an order of magnitude faster); anything with
+      ``query(q, distance_upper_bound=, workers=) -> (d, j)``.
     - workers: threads for the KD-tree queries (-1: all cores).
+    - alternatives: further starting poses ``[(R, t), ...]``, for starts that a wrong but
+      self-consistent estimate makes likely (the estimate turned by an approximate symmetry of
+      the shape). Every start runs the coarse stage (each with its own iteration budget); the
+      one whose coarse points then lie within fitness_dist_mm most often goes on to the fine
+      stage (ties to the earlier start, R0 first). Without a coarse stage (few points) every
+      start runs the fine stage and the final fitness decides. ``IcpResult.start`` says which.
 
-    The KD-tree holds the model points in the object frame and is never rebuilt: each
-    iteration maps the observed points into the object frame with the current inverse pose,
-    matches each to its nearest model point, and solves the linearised point-to-plane least
-    squares for a small rotation and translation (applied by Rodrigues' formula, then
-    re-orthonormalised). The final update, once below the tolerances, is not applied, so that
-    the returned pose is exactly the one its fitness was measured at (and a query is saved).
-    Returns an :class:`IcpResult`.
+    The nearest-neighbour structure holds the model points in the object frame and is never
+    rebuilt: each iteration maps the observed points into the object frame with the current
+    inverse pose, matches each to its nearest model point, and solves the linearised
+    point-to-plane least squares for a small rotation and translation (applied by Rodrigues'
+    formula, then re-orthonormalised). The final update, once below the tolerances, is not
+    applied, so that the returned pose is exactly the one its fitness was measured at (and a
+    query is saved). Returns an :class:`IcpResult`.
     """
     model = _as_points(model_pts, "model_pts")
     normals = _as_points(model_normals, "model_normals")
@@ -426,17 +561,12 @@ def icp(model_pts: np.ndarray, model_normals: np.ndarray, observed_pts: np.ndarr
         raise ValueError(f"model_normals must match model_pts' shape {model.shape}, got {normals.shape}")
     if len(model) == 0 or len(obs) == 0:
         raise ValueError("icp needs at least one model point and one observed point")
-    R = np.asarray(R0, dtype=np.float64)
-    t = np.asarray(t0, dtype=np.float64).reshape(-1)
-    if R.shape != (3, 3) or t.shape != (3,):
-        raise ValueError(f"R0 must be (3, 3) and t0 (3,), got {R.shape} and {t.shape}")
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
-        raise ValueError("R0 must be a rotation matrix (orthonormal, det +1)")
+    starts = [_check_pose(R0, t0, "R0, t0")]
+    starts += [_check_pose(Ra, ta, f"alternatives[{k}]") for k, (Ra, ta) in enumerate(alternatives)]
     if not 0.0 < trim_fraction <= 1.0:
         raise ValueError(f"trim_fraction must be in (0, 1], got {trim_fraction}")
     if not (max_dist_mm > 0 and fitness_dist_mm > 0):
         raise ValueError("max_dist_mm and fitness_dist_mm must be positive")
-    R = _orthonormalise(R)
     if tree is None:
         tree = cKDTree(model)
 
@@ -450,49 +580,31 @@ def icp(model_pts: np.ndarray, model_normals: np.ndarray, observed_pts: np.ndarr
         return pts[np.sort(rng.choice(len(pts), size=int(k), replace=False))]
 
     fine = subset(obs, max_points)
-    stages = []                              # (points, tolerance factor, cap on `it`)
-    if coarse_points is not None and len(fine) > coarse_points:
-        stages.append((subset(fine, coarse_points), 10.0, max_iterations // 2))
-    stages.append((fine, 1.0, max_iterations))
-
+    coarse = subset(fine, coarse_points) if coarse_points is not None and len(fine) > coarse_points else None
     ub = max(max_dist_mm, fitness_dist_mm)
-    it, converged = 0, False
-    last_query = None                       # (q, d, j) of all of obs at the current pose
-    for si, (pts, tol_scale, stage_limit) in enumerate(stages):
-        final_stage = si == len(stages) - 1
-        while it < stage_limit:
-            q = (pts - t) @ R                # camera -> object frame: R^T (p - t), row-wise
-            d, j = tree.query(q, distance_upper_bound=ub, workers=workers)
-            if pts is obs:
-                last_query = (q, d, j)
-            ok = d <= max_dist_mm
-            n_ok = int(ok.sum())
-            if n_ok < 6:
-                break
-            keep = int(math.ceil(trim_fraction * n_ok))
-            if keep < n_ok:
-                ok &= d <= np.partition(d[ok], keep - 1)[keep - 1]
-            jj = j[ok]
-            w, dt = _point_to_plane_step(q[ok], model[jj], normals[jj])
-            small = (np.linalg.norm(w) < tol_scale * rot_tol_rad
-                     and np.linalg.norm(dt) < tol_scale * trans_tol_mm)
-            if small and final_stage:
-                converged = True
-                break
-            # The step moves the object-frame points: q' = dR q + dt. As the inverse pose
-            # that is R' = R dR^T and t' = t - R' dt.
-            R = _orthonormalise(R @ rotation_from_axis_angle(w).T)
-            t = t - R @ dt
-            last_query = None
-            it += 1
-            if small:
-                break
-
-    if last_query is None:
-        q = (obs - t) @ R
-        d, j = tree.query(q, distance_upper_bound=fitness_dist_mm, workers=workers)
+    common = dict(max_dist=max_dist_mm, ub=ub, trim_fraction=trim_fraction, workers=workers)
+    Rs = np.stack([R for R, _ in starts])
+    ts = np.stack([t for _, t in starts])
+    its = np.zeros(len(starts), dtype=np.int64)
+    if coarse is not None:
+        Rs, ts, its, _, _, d, _ = _icp_stage(coarse, model, normals, tree, Rs, ts, max_iterations // 2,
+                                             rot_tol=10 * rot_tol_rad, trans_tol=10 * trans_tol_mm, **common)
+        # The start whose coarse points fit best goes on alone (argmax: ties to the earlier start).
+        start = int(np.argmax(np.count_nonzero(d < fitness_dist_mm, axis=1)))
+        Rs, ts, its = Rs[start:start + 1], ts[start:start + 1], its[start:start + 1]
+    Rs, ts, n_up, small, q, d, j = _icp_stage(fine, model, normals, tree, Rs, ts, max_iterations - int(its.max()),
+                                              rot_tol=rot_tol_rad, trans_tol=trans_tol_mm, **common)
+    if fine is not obs:
+        q = (obs - ts[:, None, :]) @ Rs
+        d, j = tree.query(q.reshape(-1, 3), distance_upper_bound=ub, workers=workers)
+        d, j = d.reshape(len(Rs), -1), j.reshape(len(Rs), -1)
+    if coarse is None:
+        k = int(np.argmax(np.count_nonzero(d < fitness_dist_mm, axis=1)))
+        start = k
     else:
-        q, d, j = last_query
+        k = 0
+    R, t, it, converged = Rs[k], ts[k], int(its[k] + n_up[k]), bool(small[k])
+    q, d, j = q[k], d[k], j[k]
     inl = d < fitness_dist_mm
     n_in = int(inl.sum())
     if n_in:
@@ -502,7 +614,7 @@ def icp(model_pts: np.ndarray, model_normals: np.ndarray, observed_pts: np.ndarr
     else:
         rmse = float("inf")
     return IcpResult(R=R, t=t, fitness=n_in / len(obs), rmse_mm=rmse, inliers=inl,
-                     iterations=it, converged=converged)
+                     iterations=it, converged=converged, start=start)
 
 
 def rotation_error_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
