@@ -1,7 +1,7 @@
 """The main job: object models -> synthetic data -> trained networks -> BOP scores and a report,
 in stages that skip what is done and resume what was interrupted.
 
-    python -m pipelines.train_from_synthetic [--dataset icbin] [--preset tiny|small|paper]
+    python -m pipelines.train_from_synthetic [--dataset icbin] [--preset tiny|small|cpu30|paper]
         [--config FILE] [--out RUN_DIR] [--from-stage NAME] [--nproc-per-node N] [KEY=VALUE ...]
 
 Stages (see :mod:`pipelines.stages`): assets -> render_train -> render_test -> detector -> train

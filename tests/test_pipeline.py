@@ -340,7 +340,7 @@ def test_config_files_layer_on_the_preset_and_round_trip(tmp_path):
 
 
 def test_presets():
-    assert set(C.available_presets()) == {"tiny", "small", "paper"}        # not paper_results.yaml
+    assert set(C.available_presets()) == {"tiny", "small", "cpu30", "paper"}   # not paper_results.yaml
     t = C.resolve(C.load_preset("tiny"))
     assert t["render_train"]["renderer"] == "pyrender" and t["render_train"]["image_scale"] == 0.5
     assert 200 <= t["render_train"]["scenes"] * t["render_train"]["frames_per_scene"] <= 500
@@ -356,6 +356,11 @@ def test_presets():
     assert p["render_train"]["scenes"] * p["render_train"]["frames_per_scene"] == 50_000
     s = C.resolve(C.load_preset("small"))
     assert s["render_test"]["renderer"] == ("blender" if C.blender_available() else "pyrender")
+    # cpu30: the learning issue's accuracy run, a few thousand frames and <= 30 min of training.
+    c = C.resolve(C.load_preset("cpu30"))
+    assert 2000 <= c["render_train"]["scenes"] * c["render_train"]["frames_per_scene"] <= 5000
+    assert c["render_test"]["seed"] != c["render_train"]["seed"] and c["infer"]["oracle_masks"] is True
+    assert c["train"]["epochs"] * c["train"]["max_steps"] * 0.38 <= 30 * 60      # at the measured s/step
 
 
 def test_hashes_change_only_downstream_of_a_setting():
