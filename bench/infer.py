@@ -2,7 +2,7 @@
 per instance, for each backbone.
 
     python -m bench.infer [--json] [--data DIR] [--backbones resnet18,resnet152] [--images 4]
-        [--detectors resnet18,resnet50] [--crop 128]
+        [--detectors resnet18,resnet50] [--crop 128] [--run RUN]
 
 Data: a test split generated here (``datagen.render``, IC-BIN, pyrender, 640x480, 1 scene of 4
 frames) unless ``--data DIR`` names one (``DIR/icbin/test``). Instances: the ground-truth visible
@@ -10,7 +10,11 @@ masks (oracle detections). The network runs on each image's instances as one bat
 untrained weights (its cost does not depend on them); the pose stage (DLT refined, RANSAC-Umeyama,
 ICP) runs on the exact radial maps of the EXR, so that its cost is that of a well-trained network's
 output. Detector rows time one Mask R-CNN pass per image (untrained, min_size 480), apart from
-the pose stage. Device: CUDA when present, else CPU; each stage's time is measured around it.
+the pose stage. ``--run RUN`` (a ``dltpose.train`` run folder) adds rows for its trained
+networks: the pose stage on *their* radial maps, which is slower than on exact ones (RANSAC finds
+fewer consistent samples, ICP starts farther away and tries the shape's half-turns); the crops
+then take the run's crop size. Device: CUDA when present, else CPU; each stage's time is measured
+around it.
 """
 from __future__ import annotations
 
@@ -32,6 +36,52 @@ def make_split(root: Path) -> None:
                     "--out", str(root)], check=True, capture_output=True)
 
 
+def trained_rows(run: Path, root: Path, n_images: int, device: torch.device) -> list[dict]:
+    """One row per trained network of ``run``: its forward pass per image (all instances of an
+    image in one batch) and the pose stage on its outputs, on the split's first images."""
+    from dltpose.crop import CropInfo, backproject_crop
+    from dltpose.dataset import InstanceDataset
+    from dltpose.infer import load_pose_models, load_surfaces, pose_from_radial
+    models = load_pose_models(run, device)
+    rows = []
+    for name in sorted({pm.name for pm in models.values()}):
+        pm = next(p for p in models.values() if p.name == name)
+        ds = InstanceDataset(root / "icbin", "test", obj_ids=pm.obj_ids, crop_size=pm.crop_size, pad=pm.pad)
+        groups = ds.image_groups()[:n_images]
+        surfaces = load_surfaces(root / "icbin" / "models", pm.obj_ids)
+        tm = dict.fromkeys(("dlt", "ransac", "icp"), 0.0)
+        t_net, n_inst = 0.0, 0
+        for gi, g in enumerate(groups):
+            ss = [ds[i] for i in g]
+            x = torch.stack([s["input"] for s in ss]).to(device)
+            idx = torch.tensor([pm.obj_index(int(s["obj_id"])) for s in ss], device=device) if len(pm.obj_ids) > 1 else None
+            with torch.no_grad():
+                if gi == 0:
+                    pm.net(x, idx)                  # warm-up
+                if device.type == "cuda":
+                    torch.cuda.synchronize()
+                t0 = time.perf_counter()
+                radial = pm.net(x, idx)["radial"].float().cpu().numpy()
+                t_net += time.perf_counter() - t0
+            for k, s in enumerate(ss):
+                m = (s["target_mask"][0].numpy() > 0.5) & (s["depth_mm"][0].numpy() > 0)
+                info = CropInfo(s["src_rows"].numpy(), s["src_cols"].numpy(), np.zeros(4), s["K_crop"].numpy(), pm.crop_size)
+                cam = backproject_crop(s["depth_mm"][0].numpy(), info, s["K"].numpy().astype(np.float64))
+                o = int(s["obj_id"])
+                pose_from_radial(radial[k], m, cam, pm.keypoints_mm[o], pm.diameter_mm[o], surfaces[o], True, 0, tm)
+                n_inst += 1
+        row = {"what": "pose (trained)", "model": f"{run.name}/{name}", "images": len(groups), "instances": n_inst,
+               "network_ms_img": 1000 * t_net / len(groups)}
+        for k in ("dlt", "ransac", "icp"):
+            row[f"{k}_ms_img"] = 1000 * tm[k] / len(groups)
+        total = t_net + sum(tm[k] for k in ("dlt", "ransac", "icp"))   # tm also counts RANSAC failures
+        row["pose_stage_ms_inst"] = 1000 * total / max(n_inst, 1)
+        row["ms_per_image"] = 1000 * total / len(groups)
+        row["device"] = device.type
+        rows.append(row)
+    return rows
+
+
 def main() -> None:
     from dltpose.crop import CropInfo, backproject_crop
     from dltpose.dataset import InstanceDataset
@@ -44,6 +94,7 @@ def main() -> None:
     ap.add_argument("--detectors", default="resnet18,resnet50")
     ap.add_argument("--images", type=int, default=4)
     ap.add_argument("--crop", type=int, default=128)
+    ap.add_argument("--run", type=Path, help="also time the pose stage on this training run's networks' outputs")
     args = ap.parse_args()
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     root = args.data or Path(tempfile.mkdtemp(prefix="bench_infer_"))
@@ -86,13 +137,16 @@ def main() -> None:
                 t_net += time.perf_counter() - t0
         row = {"what": "pose", "model": bb, "images": len(groups), "instances": n_inst,
                "network_ms_img": 1000 * t_net / len(groups)}
-        for k, v in tm.items():
-            row[f"{k}_ms_img"] = 1000 * v / len(groups)
-        per_inst = (t_net + sum(tm.values())) / n_inst
-        row["pose_stage_ms_inst"] = 1000 * per_inst
-        row["ms_per_image"] = 1000 * (t_net + sum(tm.values())) / len(groups)
+        for k in ("dlt", "ransac", "icp"):
+            row[f"{k}_ms_img"] = 1000 * tm[k] / len(groups)
+        total = t_net + sum(tm[k] for k in ("dlt", "ransac", "icp"))   # tm also counts RANSAC failures
+        row["pose_stage_ms_inst"] = 1000 * total / n_inst
+        row["ms_per_image"] = 1000 * total / len(groups)
         row["device"] = device.type
         rows.append(row)
+
+    if args.run is not None:
+        rows += trained_rows(args.run, root, args.images, device)
 
     from dltpose.bop.images import read_rgb
     from dltpose.bop import layout
@@ -117,7 +171,7 @@ def main() -> None:
                 t += time.perf_counter() - t0
         rows.append({"what": "detector", "model": f"maskrcnn-{bb}-fpn", "images": len(imgs),
                      "ms_per_image": 1000 * t / len(imgs), "device": device.type})
-    emit("DLTPose inference cost (IC-BIN, 640x480)",
+    emit(f"DLTPose inference cost (IC-BIN test split, {root})",
          ["what", "model", "images", "instances", "network_ms_img", "dlt_ms_img", "ransac_ms_img", "icp_ms_img",
           "pose_stage_ms_inst", "ms_per_image", "device"], rows, args.json, crop=args.crop)
 

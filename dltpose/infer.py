@@ -10,7 +10,8 @@ sampling, so each crop pixel is one original pixel) → the object's network (``
 all instances of an image that share a network go through it as one batch) → radial maps (dm) on
 the segmented pixels with depth → DLT (refined) → object-frame points, paired with the
 back-projection of the same pixels' depth → RANSAC-Umeyama → ICP (point-to-plane against the
-model surface) → pose. Score = detection score × the fraction of the instance's points that the
+model surface, started from the RANSAC pose and from that pose turned by the shape's half-turns,
+:mod:`dltpose.icp_starts`; the start that fits the depth best wins) → pose. Score = detection score × the fraction of the instance's points that the
 final pose explains (ICP fitness; RANSAC inlier ratio with ``--no-icp``). The CSV's time is the
 wall-clock time of the whole image (detection included, image loading excluded).
 
@@ -62,9 +63,9 @@ ICP_HALF_TURNS = True
 ICP_TRIM_FRACTION = 1.0
 ICP_MAX_ITERATIONS = 30
 ICP_COARSE_POINTS = 500
-# Nearest-sample lookup voxels: the model's extent / 100, clipped to this range (mm).
-GRID_VOXELS_PER_DIAMETER = 100.0
-GRID_VOXEL_RANGE_MM = (1.0, 4.0)
+# Nearest-sample lookup voxels: the diagonal of the model samples' box / 100, clipped to this range (mm).
+GRID_VOXELS_PER_DIAGONAL = 100.0
+GRID_VOXEL_RANGE_MM = (1.0, 20.0)   # a 1 m object gets 10 mm voxels, still 1/100 of its size
 
 
 # --- the run's networks -------------------------------------------------------------------------
@@ -135,7 +136,7 @@ def load_surfaces(models_dir: Path, obj_ids, seed: int = 0, infos: dict | None =
         mesh = load_model(layout.model_path(models_dir, o))
         p, n = sample_surface(mesh, SURFACE_SAMPLES, seed=seed, return_normals=True)
         span = float(np.linalg.norm(p.max(axis=0) - p.min(axis=0)))
-        voxel = float(np.clip(span / GRID_VOXELS_PER_DIAMETER, *GRID_VOXEL_RANGE_MM))
+        voxel = float(np.clip(span / GRID_VOXELS_PER_DIAGONAL, *GRID_VOXEL_RANGE_MM))
         grid = NearestGrid(p, voxel, ICP_MAX_DIST_RANGE_MM[1] + voxel)
         out[o] = SurfaceModel(p, n, grid, half_turns(p, (infos or {}).get(o)) if ICP_HALF_TURNS else [])
     return out
