@@ -129,7 +129,8 @@ def _evaluate_plan(ctx: Context) -> Plan:
 def _report_plan(ctx: Context) -> Plan:
     c = ctx.cfg
     title = f"DLTPose on {c['dataset']} {c['split']}: run {Path(c['run']).name}"
-    return Plan([report_step(ctx.run_dir, title)], {"html": "report.html", "md": "report.md"})
+    # The training run's curves and frames belong in the report too: they live in --run, not here.
+    return Plan([report_step(ctx.run_dir, title, train_dir=Path(c["run"]))], {"html": "report.html", "md": "report.md"})
 
 
 def _infer_settings(c: Mapping[str, Any]) -> dict:

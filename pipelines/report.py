@@ -1,6 +1,6 @@
 """A run's report: one self-contained HTML page and its Markdown twin.
 
-    python -m pipelines.report --run RUN_DIR [--eval DIR] [--title TEXT]
+    python -m pipelines.report --run RUN_DIR [--eval DIR] [--train-run DIR] [--title TEXT]
 
 Reads what the pipeline left in RUN_DIR and draws it; it computes nothing of its own beyond
 gathering numbers into tables and plots (the surface-error statistics come from
@@ -17,7 +17,9 @@ gathering numbers into tables and plots (the surface-error statistics come from
 ``pipeline.log``           the last lines, in a collapsible section
 =========================  ==================================================================
 
-Every part may be missing: its section then says ``not available: <reason>``. The published
+``--train-run DIR`` (``train_dir``) reads ``models/`` and ``data/`` from another run folder: the
+training run, for reports of an evaluation folder (``pipelines.evaluate_bop``) that holds only the
+inference and scores. Every part may be missing: its section then says ``not available: <reason>``. The published
 numbers of the paper come from ``assets/pipelines/paper_results.yaml``; a null there is printed
 as ``not recorded``.
 
@@ -328,6 +330,7 @@ class _Run:
     run_dir: Path
     eval_icp: Path
     eval_noicp: Path
+    train_dir: Path                 # where models/ and data/ are (the run folder unless told)
     config: dict | None = None
     config_error: str | None = None
     scores: dict[str, dict | None] = field(default_factory=dict)
@@ -350,9 +353,9 @@ def _reason(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}" if not isinstance(exc, DltposeError) else str(exc)
 
 
-def _read_run(run_dir: Path, eval_dir: Path | None) -> _Run:
+def _read_run(run_dir: Path, eval_dir: Path | None, train_dir: Path | None = None) -> _Run:
     icp, noicp = _eval_dirs(run_dir, eval_dir)
-    run = _Run(run_dir, icp, noicp)
+    run = _Run(run_dir, icp, noicp, Path(train_dir) if train_dir is not None else run_dir)
     cfg_path = run_dir / "config.yaml"
     if cfg_path.is_file():
         try:
@@ -389,7 +392,7 @@ def _dataset(run: _Run) -> str | None:
     found, v = _find_key(run.config, "dataset")
     if found and isinstance(v, str):
         return v
-    data = sorted(p.name for p in (run.run_dir / "data").glob("*") if (p / "train_pbr").is_dir())
+    data = sorted(p.name for p in (run.train_dir / "data").glob("*") if (p / "train_pbr").is_dir())
     return data[0] if data else None
 
 
@@ -555,9 +558,9 @@ def _section_surface(run: _Run, tmp: Path) -> Section:
 
 def _section_training(run: _Run) -> Section:
     s = Section("Training")
-    dirs = sorted(p.parent for p in (run.run_dir / "models").glob("*/model.json"))
+    dirs = sorted(p.parent for p in (run.train_dir / "models").glob("*/model.json"))
     if not dirs:
-        return s.add(not_available(f"no models/*/model.json in {run.run_dir}"))
+        return s.add(not_available(f"no models/*/model.json in {run.train_dir}"))
     rows, blocks = [], []
     for d in dirs:
         try:
@@ -618,9 +621,9 @@ def _section_frames(run: _Run, tmp: Path) -> Section:
     from dltpose.bop import layout
 
     s = Section("Generated training data")
-    datasets = sorted(p for p in (run.run_dir / "data").glob("*") if (p / "train_pbr").is_dir())
+    datasets = sorted(p for p in (run.train_dir / "data").glob("*") if (p / "train_pbr").is_dir())
     if not datasets:
-        return s.add(not_available(f"no data/*/train_pbr in {run.run_dir}"))
+        return s.add(not_available(f"no data/*/train_pbr in {run.train_dir}"))
     for data in datasets:
         split = data / "train_pbr"
         frames = []
@@ -690,9 +693,9 @@ def _guarded(title: str, build: Callable[[], Section]) -> Section:
         return Section(title, [not_available(_reason(exc))])
 
 
-def build_sections(run_dir: Path, eval_dir: Path | None = None) -> list[Section]:
+def build_sections(run_dir: Path, eval_dir: Path | None = None, train_dir: Path | None = None) -> list[Section]:
     """The report's sections, in order (see the module docstring)."""
-    run = _read_run(Path(run_dir), eval_dir)
+    run = _read_run(Path(run_dir), eval_dir, train_dir)
     with tempfile.TemporaryDirectory(prefix="dltpose-report-") as t:
         tmp = Path(t)
         return [
@@ -709,19 +712,21 @@ def build_sections(run_dir: Path, eval_dir: Path | None = None) -> list[Section]
         ]
 
 
-def write_report(run_dir: Path, eval_dir: Path | None = None, title: str | None = None) -> tuple[Path, Path]:
+def write_report(run_dir: Path, eval_dir: Path | None = None, title: str | None = None,
+                 train_dir: Path | None = None) -> tuple[Path, Path]:
     """Write ``RUN_DIR/report.html`` and ``RUN_DIR/report.md`` (plus ``RUN_DIR/report_files/*.png``
     for the Markdown) and return their paths (html, md).
 
     ``eval_dir``: where the scores are, when not in RUN_DIR/eval and RUN_DIR/eval_noicp (see
     :func:`_eval_dirs`). ``title``: the page title (default ``DLTPose run report: NAME``).
+    ``train_dir``: the run folder holding ``models/`` and ``data/`` (default ``run_dir``).
     Missing or broken parts of the run become ``not available: <reason>`` lines. Raises
     :class:`DltposeError` when ``run_dir`` is not a folder."""
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise DltposeError(f"run folder {run_dir} not found")
     title = title or f"DLTPose run report: {run_dir.resolve().name}"
-    sections = build_sections(run_dir, eval_dir)
+    sections = build_sections(run_dir, eval_dir, train_dir)
     images = [b for s in sections for b in s.blocks if isinstance(b, Image)]
     files = run_dir / REPORT_FILES
     names: set[str] = set()
@@ -747,9 +752,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m pipelines.report", description=__doc__.split("\n\n")[0])
     ap.add_argument("--run", required=True, type=Path, help="the pipeline's RUN_DIR")
     ap.add_argument("--eval", type=Path, help="folder of the scores (default: RUN_DIR/eval and RUN_DIR/eval_noicp)")
+    ap.add_argument("--train-run", type=Path, help="run folder with models/ and data/ (default: RUN_DIR)")
     ap.add_argument("--title")
     args = ap.parse_args(argv)
-    page, md = write_report(args.run, args.eval, args.title)
+    page, md = write_report(args.run, args.eval, args.title, train_dir=args.train_run)
     print(f"wrote {page} and {md}")
     return 0
 

@@ -260,9 +260,10 @@ def _evaluate_plan(ctx: Context) -> Plan:
     return evaluate_plan(ctx.cfg["dataset"], DATA_TEST, TEST_SPLIT, ctx.cfg["evaluate"]["workers"])
 
 
-def report_step(run_dir: Path, title: str | None, eval_dir: Path | None = None) -> Step:
+def report_step(run_dir: Path, title: str | None, eval_dir: Path | None = None, train_dir: Path | None = None) -> Step:
     """The step that writes the report with :func:`pipelines.report.write_report` (imported when
-    it runs; without that module the step logs that no report was written)."""
+    it runs; without that module the step logs that no report was written); ``train_dir``: the run
+    folder with the trained models and training data, when not ``run_dir``."""
     def write(log: RunLog) -> None:
         try:
             from pipelines.report import write_report
@@ -271,7 +272,7 @@ def report_step(run_dir: Path, title: str | None, eval_dir: Path | None = None) 
             return
         from dltpose.errors import DltposeError
         try:
-            html, md = write_report(run_dir, eval_dir=eval_dir, title=title)
+            html, md = write_report(run_dir, eval_dir=eval_dir, title=title, train_dir=train_dir)
         except DltposeError:
             raise
         except Exception as exc:  # a report bug must fail the stage with one line, not the pipeline

@@ -302,6 +302,9 @@ def test_evaluate_bop_on_a_generated_split(run_a, tmp_path):
     assert SUMMARY.match(r.stdout.strip().splitlines()[-1]), r.stdout
     if report_available():
         assert (out / "report.html").is_file()
+        md = (out / "report.md").read_text()
+        training = md.split("## Training", 1)[1].split("\n## ", 1)[0]       # the training run's curves
+        assert "not available" not in training and "report_files/training_" in training, training
     r = evaluate_bop("--run", str(run), "--bop-path", str(run / "data_test"), "--dataset", "icbin",
                      "--oracle-masks", "--out", str(out))
     assert r.returncode == 0 and RAN.findall(r.stderr) == [], r.stderr
