@@ -11,9 +11,10 @@ all instances of an image that share a network go through it as one batch) → r
 the segmented pixels with depth → DLT (refined) → object-frame points, paired with the
 back-projection of the same pixels' depth → RANSAC-Umeyama → ICP (point-to-plane against the
 model surface, started from the RANSAC pose and from that pose turned by the shape's half-turns,
-:mod:`dltpose.icp_starts`; the start that fits the depth best wins) → pose. Score = detection score × the fraction of the instance's points that the
-final pose explains (ICP fitness; RANSAC inlier ratio with ``--no-icp``). The CSV's time is the
-wall-clock time of the whole image (detection included, image loading excluded).
+:mod:`dltpose.icp_starts`; the start that fits the depth best wins) → pose. Score = detection
+score × the fraction of the instance's points that the final pose explains (ICP fitness; RANSAC
+inlier ratio with ``--no-icp``). The CSV's time is the wall-clock time of the whole image
+(detection included, image loading excluded).
 
 ``--also-without-icp`` writes a second CSV, ``METHOD-noicp_DATASET-SPLIT.csv`` beside ``--out``,
 from the same network outputs (the RANSAC poses), for the paper's with/without ICP comparison.
@@ -58,7 +59,7 @@ ICP_MAX_DIST_RANGE_MM = (10.0, 40.0)
 # ICP also starts from the RANSAC pose turned by the shape's half-turns (dltpose.icp_starts) and
 # keeps the start that fits the depth best; all matches within the distance count (no trimming).
 # Both chosen on the same validation split with the 24-min ResNet-18: AR 0.41 -> 0.48 (no trim)
-# -> 0.69 (and the turns); the test split was not looked at.
+# -> 0.61 (and the turns; differences under ~0.03 are noise there); the test split was not used.
 ICP_HALF_TURNS = True
 ICP_TRIM_FRACTION = 1.0
 ICP_MAX_ITERATIONS = 30
@@ -314,8 +315,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     device = _device(args.device)
     models = load_pose_models(args.run, device)
     models_dir = dataset_dir / "models"
-    surfaces = load_surfaces(models_dir, sorted(models), seed=args.seed) if not args.no_icp else {}
-    shown = load_surfaces(models_dir, sorted(models), seed=args.seed) if args.overlays and args.no_icp else surfaces
+    infos = {}                   # models_info: symmetries for ICP's starts and the surface-point frames
+    if (models_dir / "models_info.json").is_file():
+        from dltpose.bop.models_info import load_models_info
+        infos = load_models_info(models_dir / "models_info.json")
+    surfaces = load_surfaces(models_dir, sorted(models), seed=args.seed, infos=infos) if not args.no_icp else {}
+    shown = load_surfaces(models_dir, sorted(models), seed=args.seed, infos=infos) if args.overlays and args.no_icp else surfaces
     detector = None
     if not args.oracle_masks:
         from dltpose.detector.predict import Detector
@@ -327,11 +332,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     images = image_list(split_dir, args.targets, dataset_dir, args.split)
     if args.max_images is not None:
         images = images[:args.max_images]
-    infos = {}
-    if args.points is not None and (models_dir / "models_info.json").is_file():
-        from dltpose.bop.models_info import load_models_info
-        infos = load_models_info(models_dir / "models_info.json")
-
     ests, ests0 = [], []
     totals = dict.fromkeys(STAGES, 0.0)
     n_inst = failed = 0
