@@ -1,21 +1,23 @@
 """Nearest model-surface sample by voxel lookup: a drop-in for ``cKDTree.query`` in ICP.
 
 ICP spends nearly all of its time matching observed points to their nearest model sample. A
-KD-tree query costs about 1.5 us per point here; the lookup below costs a few tens of ns: the
-box around the model (its samples' bounds grown by ``margin_mm`` on every side) is cut into cubic
-voxels of side ``voxel_mm``, and each voxel stores the index of the sample nearest to its centre,
-found once with an exact KD-tree when the grid is built.
+KD-tree query costs about 1.5-2.5 us per point here; the lookup below about 0.1 us: the box
+around the model (its samples' bounds grown by ``margin_mm`` on every side) is cut into cubic
+voxels of side ``voxel_mm``. A voxel holding samples stores the one nearest its centre; every
+other voxel stores the sample of the nearest such voxel (centre to centre, by a Euclidean
+distance transform, about 0.15 s for 10^6 voxels).
 
-A query point q is matched to the sample stored for its voxel. That sample is the true nearest
-sample of the voxel's centre c, so its distance to q is at most the true nearest distance plus
-``2 |q - c| <= sqrt(3) * voxel_mm`` (and usually it *is* the true nearest sample). For
+A query point q is matched to the sample stored for its voxel, s. With h = sqrt(3) / 2 voxels
+(half a voxel's diagonal), the triangle inequality through the voxel centres bounds the error:
+``|q - s| <= d* + 4 h = d* + 2 sqrt(3) voxel_mm``, where d* is the distance to the true nearest
+sample; near the surface s usually is that sample, or a neighbour of it (tested). For
 point-to-plane ICP the match enters through its tangent plane, which neighbouring samples of a
 face share, so the approximation moves the fitted pose far less than that bound. Points outside
-the box have no match (distance ``inf``, index ``n``), like ``cKDTree.query`` beyond
+the box have no match (distance ``inf``, index ``M``), like ``cKDTree.query`` beyond
 ``distance_upper_bound``; keep ``margin_mm`` at least as large as the farthest match wanted.
 
-Units: mm, object frame (the samples' frame). Memory: one int32 per voxel; build time: one
-KD-tree query per voxel (about 0.5 s for 10^6 voxels here).
+Units: mm, object frame (the samples' frame). Memory: one int32 per voxel (about 30 bytes per voxel
+while the table is built).
 """
 from __future__ import annotations
 
