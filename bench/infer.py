@@ -36,10 +36,28 @@ def make_split(root: Path) -> None:
                     "--out", str(root)], check=True, capture_output=True)
 
 
+def sample_points(s: dict, crop: int) -> tuple[np.ndarray, np.ndarray]:
+    """(mask (S, S) bool, camera points (S, S, 3) mm) of an InstanceDataset sample: the target
+    pixels with depth and the back-projection of every crop pixel, as inference builds them."""
+    from dltpose.crop import CropInfo, backproject_crop
+    depth = s["depth_mm"][0].numpy()
+    info = CropInfo(s["src_rows"].numpy(), s["src_cols"].numpy(), np.zeros(4), s["K_crop"].numpy(), crop)
+    return (s["target_mask"][0].numpy() > 0.5) & (depth > 0), backproject_crop(depth, info, s["K"].numpy().astype(np.float64))
+
+
+def pose_row(what: str, model: str, n_images: int, n_inst: int, t_net: float, tm: dict, device: torch.device) -> dict:
+    """A table row from the seconds spent: network ``t_net`` and ``tm``'s dlt / ransac / icp."""
+    stages = ("dlt", "ransac", "icp")            # tm also counts RANSAC failures: not a time
+    total = t_net + sum(tm[k] for k in stages)
+    return {"what": what, "model": model, "images": n_images, "instances": n_inst,
+            "network_ms_img": 1000 * t_net / n_images, **{f"{k}_ms_img": 1000 * tm[k] / n_images for k in stages},
+            "pose_stage_ms_inst": 1000 * total / max(n_inst, 1), "ms_per_image": 1000 * total / n_images,
+            "device": device.type}
+
+
 def trained_rows(run: Path, root: Path, n_images: int, device: torch.device) -> list[dict]:
     """One row per trained network of ``run``: its forward pass per image (all instances of an
     image in one batch) and the pose stage on its outputs, on the split's first images."""
-    from dltpose.crop import CropInfo, backproject_crop
     from dltpose.dataset import InstanceDataset
     from dltpose.infer import load_pose_models, load_surfaces, pose_from_radial
     models = load_pose_models(run, device)
@@ -64,26 +82,15 @@ def trained_rows(run: Path, root: Path, n_images: int, device: torch.device) -> 
                 radial = pm.net(x, idx)["radial"].float().cpu().numpy()
                 t_net += time.perf_counter() - t0
             for k, s in enumerate(ss):
-                m = (s["target_mask"][0].numpy() > 0.5) & (s["depth_mm"][0].numpy() > 0)
-                info = CropInfo(s["src_rows"].numpy(), s["src_cols"].numpy(), np.zeros(4), s["K_crop"].numpy(), pm.crop_size)
-                cam = backproject_crop(s["depth_mm"][0].numpy(), info, s["K"].numpy().astype(np.float64))
+                m, cam = sample_points(s, pm.crop_size)
                 o = int(s["obj_id"])
                 pose_from_radial(radial[k], m, cam, pm.keypoints_mm[o], pm.diameter_mm[o], surfaces[o], True, 0, tm)
                 n_inst += 1
-        row = {"what": "pose (trained)", "model": f"{run.name}/{name}", "images": len(groups), "instances": n_inst,
-               "network_ms_img": 1000 * t_net / len(groups)}
-        for k in ("dlt", "ransac", "icp"):
-            row[f"{k}_ms_img"] = 1000 * tm[k] / len(groups)
-        total = t_net + sum(tm[k] for k in ("dlt", "ransac", "icp"))   # tm also counts RANSAC failures
-        row["pose_stage_ms_inst"] = 1000 * total / max(n_inst, 1)
-        row["ms_per_image"] = 1000 * total / len(groups)
-        row["device"] = device.type
-        rows.append(row)
+        rows.append(pose_row("pose (trained)", f"{run.name}/{name}", len(groups), n_inst, t_net, tm, device))
     return rows
 
 
 def main() -> None:
-    from dltpose.crop import CropInfo, backproject_crop
     from dltpose.dataset import InstanceDataset
     from dltpose.infer import load_surfaces, pose_from_radial
     from dltpose.network import RadialNet
@@ -110,9 +117,7 @@ def main() -> None:
     tm = dict.fromkeys(("dlt", "ransac", "icp"), 0.0)
     samples = {i: ds[i] for g in groups for i in g}
     for i, s in samples.items():
-        m = (s["target_mask"][0].numpy() > 0.5) & (s["depth_mm"][0].numpy() > 0)
-        info = CropInfo(s["src_rows"].numpy(), s["src_cols"].numpy(), np.zeros(4), s["K_crop"].numpy(), args.crop)
-        cam = backproject_crop(s["depth_mm"][0].numpy(), info, s["K"].numpy().astype(np.float64))
+        m, cam = sample_points(s, args.crop)
         radial = np.empty_like(s["radial"].numpy())
         radial[s["perm"].numpy()] = s["radial"].numpy()
         spec = ds.specs[int(s["obj_id"])]
@@ -135,15 +140,7 @@ def main() -> None:
                 if device.type == "cuda":
                     torch.cuda.synchronize()
                 t_net += time.perf_counter() - t0
-        row = {"what": "pose", "model": bb, "images": len(groups), "instances": n_inst,
-               "network_ms_img": 1000 * t_net / len(groups)}
-        for k in ("dlt", "ransac", "icp"):
-            row[f"{k}_ms_img"] = 1000 * tm[k] / len(groups)
-        total = t_net + sum(tm[k] for k in ("dlt", "ransac", "icp"))   # tm also counts RANSAC failures
-        row["pose_stage_ms_inst"] = 1000 * total / n_inst
-        row["ms_per_image"] = 1000 * total / len(groups)
-        row["device"] = device.type
-        rows.append(row)
+        rows.append(pose_row("pose", bb, len(groups), n_inst, t_net, tm, device))
 
     if args.run is not None:
         rows += trained_rows(args.run, root, args.images, device)

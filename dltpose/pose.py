@@ -348,28 +348,9 @@ class IcpResult:
     start: int = 0
 
 
-def _skew(w: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-
-
 def rotation_from_axis_angle(w: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) of the axis-angle vector w (3,) in radians (Rodrigues)."""
-    w = np.asarray(w, dtype=np.float64)
-    theta = float(np.linalg.norm(w))
-    K = _skew(w)
-    if theta < 1e-12:
-        return np.eye(3) + K
-    a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta ** 2
-    return np.eye(3) + a * K + b * (K @ K)
-
-
-def _orthonormalise(R: np.ndarray) -> np.ndarray:
-    """Nearest proper rotation, to stop round-off from accumulating over many updates."""
-    U, _, Vt = np.linalg.svd(R)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        U = U.copy()
-        U[:, 2] *= -1.0
-    return U @ Vt
+    return _rotations_from_axis_angles(np.asarray(w, dtype=np.float64).reshape(1, 3))[0]
 
 
 def _point_to_plane_steps(q: np.ndarray, m: np.ndarray, nrm: np.ndarray, use: np.ndarray
@@ -418,13 +399,25 @@ def _rotations_from_axis_angles(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
 
 
-def _orthonormalise_all(R: np.ndarray) -> np.ndarray:
+def _orthonormalise(R: np.ndarray) -> np.ndarray:
+    """Nearest proper rotations of R (..., 3, 3), to stop round-off from accumulating over many
+    updates."""
     U, _, Vt = np.linalg.svd(R)
     flip = np.linalg.det(U) * np.linalg.det(Vt) < 0
-    if flip.any():
+    if np.any(flip):
         U = U.copy()
         U[flip, :, 2] *= -1.0
     return U @ Vt
+
+
+def _match(pts: np.ndarray, R: np.ndarray, t: np.ndarray, tree, ub: float, workers: int
+           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The camera-frame points pts (n, 3) in the object frame of each pose (R (S, 3, 3), t (S, 3)),
+    R^T (p - t), and their nearest model samples: q (S, n, 3), d (S, n) mm, j (S, n), all poses
+    through one query."""
+    q = (pts[None] - t[:, None, :]) @ R
+    d, j = tree.query(q.reshape(-1, 3), distance_upper_bound=ub, workers=workers)
+    return q, d.reshape(len(R), -1), j.reshape(len(R), -1)
 
 
 def _icp_stage(pts: np.ndarray, model: np.ndarray, normals: np.ndarray, tree, R: np.ndarray, t: np.ndarray,
@@ -449,10 +442,7 @@ def _icp_stage(pts: np.ndarray, model: np.ndarray, normals: np.ndarray, tree, R:
     while True:
         upd = np.flatnonzero(active & stale)
         if len(upd):
-            # camera -> object frame: R^T (p - t), row-wise
-            qa = (pts[None] - t[upd, None, :]) @ R[upd]
-            da, ja = tree.query(qa.reshape(-1, 3), distance_upper_bound=ub, workers=workers)
-            q[upd], d[upd], j[upd] = qa, da.reshape(len(upd), n), ja.reshape(len(upd), n)
+            q[upd], d[upd], j[upd] = _match(pts, R[upd], t[upd], tree, ub, workers)
             stale[upd] = False
         live = np.flatnonzero(active & (its < limit))
         if len(live) == 0:
@@ -479,16 +469,14 @@ def _icp_stage(pts: np.ndarray, model: np.ndarray, normals: np.ndarray, tree, R:
         if len(go):
             # The step moves the object-frame points: q' = dR q + dt. As the inverse pose
             # that is R' = R dR^T and t' = t - R' dt.
-            Rn = _orthonormalise_all(R[go] @ np.transpose(_rotations_from_axis_angles(w[~done]), (0, 2, 1)))
+            Rn = _orthonormalise(R[go] @ np.transpose(_rotations_from_axis_angles(w[~done]), (0, 2, 1)))
             R[go] = Rn
             t[go] = t[go] - (Rn @ dt[~done][..., None])[..., 0]
             its[go] += 1
             stale[go] = True
     if stale.any():
         upd = np.flatnonzero(stale)
-        qa = (pts[None] - t[upd, None, :]) @ R[upd]
-        da, ja = tree.query(qa.reshape(-1, 3), distance_upper_bound=ub, workers=workers)
-        q[upd], d[upd], j[upd] = qa, da.reshape(len(upd), n), ja.reshape(len(upd), n)
+        q[upd], d[upd], j[upd] = _match(pts, R[upd], t[upd], tree, ub, workers)
     return R, t, its, small, q, d, j
 
 
@@ -499,7 +487,7 @@ def _check_pose(R0: np.ndarray, t0: np.ndarray, name: str) -> tuple[np.ndarray, 
         raise ValueError(f"{name}: R must be (3, 3) and t (3,), got {R.shape} and {t.shape}")
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
         raise ValueError(f"{name}: R must be a rotation matrix (orthonormal, det +1)")
-    return _orthonormalise(R), t
+    return _orthonormalise(R[None])[0], t
 
 
 def icp(model_pts: np.ndarray, model_normals: np.ndarray, observed_pts: np.ndarray,
@@ -595,9 +583,7 @@ def icp(model_pts: np.ndarray, model_normals: np.ndarray, observed_pts: np.ndarr
     Rs, ts, n_up, small, q, d, j = _icp_stage(fine, model, normals, tree, Rs, ts, max_iterations - int(its.max()),
                                               rot_tol=rot_tol_rad, trans_tol=trans_tol_mm, **common)
     if fine is not obs:
-        q = (obs - ts[:, None, :]) @ Rs
-        d, j = tree.query(q.reshape(-1, 3), distance_upper_bound=ub, workers=workers)
-        d, j = d.reshape(len(Rs), -1), j.reshape(len(Rs), -1)
+        q, d, j = _match(obs, Rs, ts, tree, ub, workers)
     if coarse is None:
         k = int(np.argmax(np.count_nonzero(d < fitness_dist_mm, axis=1)))
         start = k
