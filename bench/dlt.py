@@ -14,11 +14,11 @@ import numpy as np
 import torch
 
 from bench.report import best_time, emit, parser
-from dltpose.builtin_models import make_juice_carton
-from dltpose.dlt import solve_dlt
-from dltpose.keypoints import fps_keypoints, optimized_keypoints
-from dltpose.models_info import max_pairwise_distance
-from dltpose.shape import sample_surface
+from dltpose.datasets.builtin_models import make_juice_carton
+from dltpose.pose.dlt import solve_dlt
+from dltpose.geometry.keypoints import fps_keypoints, optimized_keypoints
+from dltpose.geometry.shape import max_pairwise_distance
+from dltpose.geometry.shape import sample_surface
 
 
 def object_100mm():

@@ -30,7 +30,7 @@ from dltpose.bop.results import PoseEstimate, save_results
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
 from dltpose.eval import errors as E
 from dltpose.eval import evaluate as ev
-from dltpose.pose import rotation_from_axis_angle
+from dltpose.geometry.rotations import rotation_from_axis_angle
 
 KINDS = ("render", "vsd", "mssd", "mspd", "add", "adi")
 

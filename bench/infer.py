@@ -39,7 +39,7 @@ def make_split(root: Path) -> None:
 def sample_points(s: dict, crop: int) -> tuple[np.ndarray, np.ndarray]:
     """(mask (S, S) bool, camera points (S, S, 3) mm) of an InstanceDataset sample: the target
     pixels with depth and the back-projection of every crop pixel, as inference builds them."""
-    from dltpose.crop import CropInfo, backproject_crop
+    from dltpose.learn.crop import CropInfo, backproject_crop
     depth = s["depth_mm"][0].numpy()
     info = CropInfo(s["src_rows"].numpy(), s["src_cols"].numpy(), np.zeros(4), s["K_crop"].numpy(), crop)
     return (s["target_mask"][0].numpy() > 0.5) & (depth > 0), backproject_crop(depth, info, s["K"].numpy().astype(np.float64))
@@ -58,7 +58,7 @@ def pose_row(what: str, model: str, n_images: int, n_inst: int, t_net: float, tm
 def trained_rows(run: Path, root: Path, n_images: int, device: torch.device) -> list[dict]:
     """One row per trained network of ``run``: its forward pass per image (all instances of an
     image in one batch) and the pose stage on its outputs, on the split's first images."""
-    from dltpose.dataset import InstanceDataset
+    from dltpose.learn.samples import InstanceDataset
     from dltpose.infer import load_pose_models, load_surfaces, pose_from_radial
     models = load_pose_models(run, device)
     rows = []
@@ -91,9 +91,9 @@ def trained_rows(run: Path, root: Path, n_images: int, device: torch.device) -> 
 
 
 def main() -> None:
-    from dltpose.dataset import InstanceDataset
+    from dltpose.learn.samples import InstanceDataset
     from dltpose.infer import load_surfaces, pose_from_radial
-    from dltpose.network import RadialNet
+    from dltpose.learn.network import RadialNet
 
     ap = parser(__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path)

@@ -26,8 +26,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bench.report import best_time, emit, parser
-from dltpose.pose import icp, ransac_umeyama, rotation_error_deg
-from dltpose.shape import sample_surface
+from dltpose.geometry.rotations import rotation_angle_deg
+from dltpose.pose import icp, ransac_umeyama
+from dltpose.geometry.shape import sample_surface
 
 OUTLIER_FRACTION = 0.3
 NOISE_MM = 1.0
@@ -36,7 +37,7 @@ MODEL_POINTS = 10_000
 
 
 def _models():
-    from dltpose.builtin_models import make_juice_carton
+    from dltpose.datasets.builtin_models import make_juice_carton
 
     models = [("icbin carton", make_juice_carton())]
     ycbv = Path(__file__).resolve().parent.parent.parent / "shared" / "fixtures" / "ycbv" / "models"
@@ -117,9 +118,9 @@ def main(argv=None) -> int:
                 hyps=max(r.n_hypotheses for r in ransac),
                 icp_iters=max(r.iterations for r in refined),
                 ransac_err_mm=max(float(np.linalg.norm(r.t - t)) for (_, t, _, _), r in zip(insts, ransac)),
-                ransac_err_deg=max(rotation_error_deg(r.R, R) for (R, _, _, _), r in zip(insts, ransac)),
+                ransac_err_deg=max(rotation_angle_deg(r.R, R) for (R, _, _, _), r in zip(insts, ransac)),
                 err_mm=max(float(np.linalg.norm(r.t - t)) for (_, t, _, _), r in zip(insts, refined)),
-                err_deg=max(rotation_error_deg(r.R, R) for (R, _, _, _), r in zip(insts, refined)),
+                err_deg=max(rotation_angle_deg(r.R, R) for (R, _, _, _), r in zip(insts, refined)),
                 fitness=min(r.fitness for r in refined),
                 tree_build_ms=tree_ms,
             ))

@@ -21,8 +21,8 @@ from bench.report import emit, parser
 
 
 def step_time(backbone: str, crop: int, batch: int, decoder_width: int | None, steps: int, device: str) -> float:
-    from dltpose.losses import total_loss
-    from dltpose.network import RadialNet
+    from dltpose.learn.losses import total_loss
+    from dltpose.learn.network import RadialNet
     torch.manual_seed(0)
     net = RadialNet(4, backbone, decoder_width=decoder_width).to(device)
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
@@ -48,8 +48,8 @@ def step_time(backbone: str, crop: int, batch: int, decoder_width: int | None, s
 
 
 def data_rate(data: Path, n: int = 200) -> float:
-    from dltpose.augment import AugmentConfig
-    from dltpose.dataset import ImageGroupedSampler, InstanceDataset
+    from dltpose.learn.augment import AugmentConfig
+    from dltpose.learn.samples import ImageGroupedSampler, InstanceDataset
     ds = InstanceDataset(data / "icbin", "train_pbr", crop_size=128, augment=AugmentConfig(), seed=0)
     order = list(ImageGroupedSampler(ds, seed=0))[:n]
     t0 = time.perf_counter()

@@ -15,7 +15,7 @@ import numpy as np
 
 from dltpose.bop.fileio import atomic_path
 from dltpose.pose import ransac_umeyama
-from dltpose.pose_error import mspd, mssd
+from dltpose.eval.deprecated import mspd, mssd
 
 PERCENTILES = (10, 25, 50, 75, 100)
 
@@ -112,10 +112,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     from dltpose.bop.fileio import write_text_atomic
     from dltpose.bop.models import load_model
     from dltpose.datasets import open_dataset
-    from dltpose.dlt import solve_dlt
-    from dltpose.keypoints import make_keypoints
-    from dltpose.pose_error import symmetry_transforms
-    from dltpose.shape import sample_surface
+    from dltpose.pose.dlt import solve_dlt
+    from dltpose.geometry.keypoints import make_keypoints
+    from dltpose.eval.deprecated import symmetry_transforms
+    from dltpose.geometry.shape import sample_surface
 
     ap = argparse.ArgumentParser(prog="python -m dltpose.analysis", description=main.__doc__.split(":")[0])
     ap.add_argument("--dataset", default="icbin")

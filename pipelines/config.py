@@ -145,8 +145,6 @@ SCHEMA: dict[str, Any] = {
     },
 }
 
-SECTIONS: tuple[str, ...] = tuple(k for k, v in SCHEMA.items() if isinstance(v, dict))
-
 
 def defaults() -> dict[str, Any]:
     """A configuration holding every key's default."""

@@ -1,10 +1,11 @@
-"""The README's main command at this stage of the project: check the default dataset, generate a
-small synthetic IC-BIN set and draw one frame with its ground truth.
+"""The one-minute check (``./dev.sh quick``): check the default dataset, generate a small
+synthetic IC-BIN set and draw one frame with its ground truth.
 
     python -m pipelines.demo [--out out/demo] [--renderer pyrender|blender] [--scenes 2] [--frames 4]
 
 It only wires existing commands together (``dltpose.dataset_info``, ``datagen.render``,
-``datagen.preview``); the full generate -> train -> evaluate job replaces it in a later milestone.
+``datagen.preview``); the full generate -> train -> evaluate job is
+:mod:`pipelines.train_from_synthetic`.
 """
 from __future__ import annotations
 

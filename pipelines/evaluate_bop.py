@@ -32,10 +32,10 @@ from dltpose.bop.layout import BOP_PATH_ENV, bop_root, model_ids, scene_ids
 from dltpose.cli import note, run_cli
 from dltpose.datasets import BOP_DATASETS_PAGE
 from dltpose.errors import DatasetNotFoundError, DltposeError
-from pipelines.graph import Context, Plan, Stage, lock_run_dir
-from pipelines.runner import Console, RunLog, describe
+from pipelines.engine.graph import Context, Plan, Stage, lock_run_dir, run_stages
+from pipelines.engine.runner import Console, RunLog, describe
 from pipelines.stages import detector_checkpoint, evaluate_plan, infer_plan, report_step
-from pipelines.train_from_synthetic import run_stages
+from pipelines.train_from_synthetic import summary_line
 
 TARGETS_FILE = "test_targets_bop19.json"
 
@@ -185,7 +185,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             cmd = [sys.executable, "-m", "pipelines.evaluate_bop", *(sys.argv[1:] if argv is None else argv)]
             log.event(f"evaluate_bop start: {describe(cmd)}")
             console.line(f"[evaluate_bop] {args.dataset} {args.split} from {root} with run {run}; output in {out}")
-            code, _, line = run_stages("evaluate_bop", out, cfg, STAGES, log, console, args.from_stage)
+            code, _, line = run_stages("evaluate_bop", out, cfg, STAGES, log, console, args.from_stage, summary_line)
             if code:
                 return code
         print(line, flush=True)

@@ -31,8 +31,8 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from pipelines.config import hashed_section
-from pipelines.graph import Context, Plan, Stage, Step
-from pipelines.runner import RunLog
+from pipelines.engine.graph import Context, Plan, Stage, Step
+from pipelines.engine.runner import RunLog
 
 ASSETS, DATA, DATA_TEST = "assets", "data", "data_test"
 TRAIN_SPLIT, TEST_SPLIT = "train_pbr", "test"

@@ -26,8 +26,8 @@ from typing import Mapping, Sequence
 
 from dltpose.cli import run_cli
 from pipelines import config as C
-from pipelines.graph import Outcome, StageFailed, execute, lock_run_dir
-from pipelines.runner import Console, RunLog, describe
+from pipelines.engine.graph import lock_run_dir, run_stages
+from pipelines.engine.runner import Console, RunLog, describe
 from pipelines.stages import STAGE_NAMES, STAGES
 
 
@@ -52,15 +52,6 @@ def summary_line(run_dir: Path, records: Mapping[str, dict]) -> str:
     return text + (f"; report: {report}" if report else "; no report written")
 
 
-def tally(outcome: Outcome) -> str:
-    """``8 stages: 2 ran (1 resumed), 5 up to date, 1 not needed``."""
-    a = list(outcome.actions.values())
-    ran = sum(x in ("fresh", "resume") for x in a)
-    resumed = a.count("resume")
-    return (f"{len(a)} stages: {ran} ran" + (f" ({resumed} resumed)" if resumed else "")
-            + f", {a.count('skipped')} up to date, {a.count('disabled')} not needed")
-
-
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(prog="python -m pipelines.train_from_synthetic",
                                  description=__doc__.split("\n\n")[0],
@@ -75,21 +66,6 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                     help="train with N processes on this node through torchrun (sets train.nproc_per_node)")
     ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. train.epochs=3")
     return ap.parse_args(argv)
-
-
-def run_stages(who: str, run_dir: Path, cfg: Mapping, stages, log: RunLog, console: Console,
-               from_stage: str | None) -> tuple[int, str, str]:
-    """Execute the stages; returns (exit code, tally, summary line). A failed stage is logged and
-    printed as one ``error:`` line (code 2 for bad input, else 1)."""
-    try:
-        outcome = execute(run_dir, cfg, stages, log, console, from_stage=from_stage)
-    except StageFailed as exc:
-        log.event(f"{who} stopped: {exc}")
-        print(f"error: {exc}", file=sys.stderr)
-        return (2 if exc.returncode == 2 else 1), "", ""
-    done, line = tally(outcome), summary_line(run_dir, outcome.records)
-    log.event(f"{who} done: {done}; {line}")
-    return 0, done, line
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -114,7 +90,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                       f"dataset {cfg['dataset']})")
             console.line(f"[pipeline] run folder {run_dir}: preset {cfg['preset']}, dataset {cfg['dataset']}; "
                          f"log in {run_dir / 'pipeline.log'}")
-            code, done, line = run_stages("pipeline", run_dir, cfg, STAGES, log, console, args.from_stage)
+            code, done, line = run_stages("pipeline", run_dir, cfg, STAGES, log, console, args.from_stage,
+                                          summary_line)
             if code:
                 return code
         console.line(f"[pipeline] {done}")

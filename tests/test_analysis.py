@@ -6,9 +6,9 @@ import numpy as np
 from conftest import random_rotations
 from dltpose.analysis import noise_sweep, percentile_table, plot_noise_sweep, plot_surface_error, surface_errors
 from dltpose.bop.models_info import ContinuousSymmetry, ModelInfo
-from dltpose.builtin_models import make_coffee_cup, make_juice_carton
-from dltpose.pose_error import mspd, mssd, symmetry_transforms
-from dltpose.shape import sample_surface
+from dltpose.datasets.builtin_models import make_coffee_cup, make_juice_carton
+from dltpose.eval.deprecated import mspd, mssd, symmetry_transforms
+from dltpose.geometry.shape import sample_surface
 
 K = np.array([[1000.0, 0, 320], [0, 1000.0, 240], [0, 0, 1]])
 

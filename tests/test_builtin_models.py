@@ -5,10 +5,11 @@ import numpy as np
 import pytest
 
 from conftest import run_module
-from dltpose import bop, datasets
-from dltpose.builtin_models import ICBIN_MODELS_DIR, make_coffee_cup, make_juice_carton, write_icbin_models
+from dltpose import bop
+from dltpose.datasets import source as datasets
+from dltpose.datasets.builtin_models import ICBIN_MODELS_DIR, make_coffee_cup, make_juice_carton, write_icbin_models
 from dltpose.errors import DatasetNotFoundError
-from dltpose.models_info import compute_model_info
+from dltpose.datasets.models_info import compute_model_info
 
 
 def test_committed_models_are_what_the_generator_writes(tmp_path):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from dltpose.canonical_pose import canonical_angle, canonical_pose, reference_direction, target_pose
+from dltpose.geometry.canonical_pose import canonical_angle, canonical_pose, reference_direction, target_pose
 
 
 def Rz(deg: float) -> np.ndarray:
@@ -57,7 +57,7 @@ def test_invariant_to_the_turn_and_same_surface(seed):
 
 def test_target_pose_follows_models_info():
     from dltpose.bop.models_info import ContinuousSymmetry
-    from dltpose.builtin_models import ICBIN_MODELS_DIR
+    from dltpose.datasets.builtin_models import ICBIN_MODELS_DIR
     from dltpose.bop.models_info import load_models_info
     infos = load_models_info(ICBIN_MODELS_DIR / "models_info.json")
     R, t = Rotation.random(random_state=3).as_matrix(), np.array([20.0, -40.0, 700.0])

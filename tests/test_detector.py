@@ -20,11 +20,11 @@ from dltpose.bop import layout
 from dltpose.bop.coco import rle_decode
 from dltpose.bop.images import read_mask, read_rgb
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
-from dltpose.checkpoint import (CheckpointError, NonFiniteLossError, check_finite, load_checkpoint, rng_state,
+from dltpose.learn.checkpoint import (CheckpointError, NonFiniteLossError, check_finite, load_checkpoint, rng_state,
                                 save_checkpoint, seed_everything, set_rng_state)
 from dltpose.cli import run_cli
 from dltpose.detector import Detection, Detector
-from dltpose.detector.data import CocoDetectionDataset, counts_from_string, holdout, mask_box_xyxy
+from dltpose.detector.data import CocoDetectionDataset, counts_from_string, mask_box_xyxy
 from dltpose.detector.model import build_maskrcnn, detector_checkpoint, detector_config
 from dltpose.detector.oracle import oracle_detections
 from dltpose.detector.train import lr_factor, main as train_main
@@ -220,16 +220,6 @@ def test_flip_augmentation_flips_masks_and_boxes_together(split_root):
     other = CocoDetectionDataset(split_root / "icbin", "train_pbr", augment=True, seed=6)
     other.set_epoch(3)
     assert not torch.equal(aug[1][0], other[1][0])
-
-
-def test_holdout_by_scenes_or_images():
-    keys = [(s, i) for s in range(10) for i in range(3)]
-    tr, va = holdout(keys, 0.2)
-    assert {keys[i][0] for i in va} == {8, 9} and {keys[i][0] for i in tr} == set(range(8))
-    tr, va = holdout([(0, i) for i in range(10)], 0.3)
-    assert va == [7, 8, 9] and tr == list(range(7))
-    assert holdout([(0, 0)], 0.5) == ([0], []) and holdout(keys, 0.0) == (list(range(30)), [])
-    assert holdout([(0, 0), (1, 0)], 0.9) == ([0], [1])          # at least one training scene remains
 
 
 # ----------------------------------------------------------------------------------------------

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from dltpose.builtin_models import make_juice_carton
-from dltpose.dlt import DegenerateKeypointsError, check_keypoints, solve_dlt
-from dltpose.shape import sample_surface
+from dltpose.datasets.builtin_models import make_juice_carton
+from dltpose.pose.dlt import DegenerateKeypointsError, check_keypoints, solve_dlt
+from dltpose.geometry.shape import sample_surface
 
 K4 = np.array([[80.0, 0.0, 0.0], [-80.0, 10.0, 5.0], [0.0, 90.0, -10.0], [5.0, -10.0, 95.0]])
 
@@ -64,7 +64,7 @@ def test_refinement_averages_radial_noise():
     """4 surface (FPS) keypoints on a 100 mm object, 1 and 2 mm radial noise: the refined median
     surface error is at most 0.6 x the SVD's (the linear forms pass the noise through unaveraged,
     amplified by r / spread). Optimised keypoints are better still (see bench.dlt)."""
-    from dltpose.keypoints import fps_keypoints
+    from dltpose.geometry.keypoints import fps_keypoints
 
     mesh = make_juice_carton()
     mesh.vertices = mesh.vertices * (100.0 / 151.948)      # the carton scaled to a 100 mm diameter

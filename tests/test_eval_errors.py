@@ -14,7 +14,7 @@ import dltpose.eval.errors as E
 from dltpose.bop.models_info import ContinuousSymmetry, ModelInfo
 from dltpose.bop.ply import Mesh
 from dltpose.eval.depth_render import BOP_PIXEL_OFFSET, DepthRenderer, render_depth
-from dltpose.pose import rotation_from_axis_angle
+from dltpose.geometry.rotations import rotation_from_axis_angle
 
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
 

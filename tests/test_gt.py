@@ -5,10 +5,10 @@ import numpy as np
 
 from conftest import random_rotations
 from dltpose import bop
-from dltpose.builtin_models import make_coffee_cup
-from dltpose.gt import backproject, frame_maps, nocs, nocs_map, object_points, radial_distances, radial_map
-from dltpose.models_info import compute_model_info
-from dltpose.shape import sample_surface
+from dltpose.datasets.builtin_models import make_coffee_cup
+from dltpose.geometry.dense_maps import backproject, frame_maps, nocs, nocs_map, object_points, radial_distances, radial_map
+from dltpose.datasets.models_info import compute_model_info
+from dltpose.geometry.shape import sample_surface
 
 K = np.array([[550.0, 0.0, 316.0], [0.0, 540.0, 244.0], [0.0, 0.0, 1.0]])
 

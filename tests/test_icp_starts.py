@@ -9,15 +9,16 @@ import pytest
 from scipy.spatial import cKDTree
 
 from dltpose.bop.models_info import ContinuousSymmetry, ModelInfo
-from dltpose.icp_starts import half_turns, turned_starts
-from dltpose.nearest_grid import NearestGrid
-from dltpose.pose import icp, ransac_umeyama, rotation_error_deg, rotation_from_axis_angle
-from dltpose.shape import sample_surface
+from dltpose.pose.icp_starts import half_turns, turned_starts
+from dltpose.pose.nearest_grid import NearestGrid
+from dltpose.geometry.rotations import rotation_angle_deg, rotation_from_axis_angle
+from dltpose.pose import icp, ransac_umeyama
+from dltpose.geometry.shape import sample_surface
 
 
 @pytest.fixture(scope="module")
 def carton():
-    from dltpose.builtin_models import make_juice_carton
+    from dltpose.datasets.builtin_models import make_juice_carton
     return make_juice_carton()
 
 
@@ -119,8 +120,8 @@ def test_icp_with_the_grid_agrees_with_the_kd_tree(carton, carton_surface):
     exact = icp(pts, nrm, obs, R0, t0, max_dist_mm=30.0, trim_fraction=1.0)
     fast = icp(pts, nrm, obs, R0, t0, max_dist_mm=30.0, trim_fraction=1.0, tree=NearestGrid(pts, 1.5, 40.0))
     for res in (exact, fast):
-        assert np.linalg.norm(res.t - t) < 0.5 and rotation_error_deg(res.R, R) < 0.2, res
-    assert np.linalg.norm(fast.t - exact.t) < 0.3 and rotation_error_deg(fast.R, exact.R) < 0.1
+        assert np.linalg.norm(res.t - t) < 0.5 and rotation_angle_deg(res.R, R) < 0.2, res
+    assert np.linalg.norm(fast.t - exact.t) < 0.3 and rotation_angle_deg(fast.R, exact.R) < 0.1
 
 
 # --------------------------------------------------------------------------- several starts
@@ -139,10 +140,10 @@ def test_icp_alternatives_recover_a_turned_estimate(carton, carton_surface):
     tw = tw + [3.0, 2.0, -3.0]
     kw = dict(max_dist_mm=30.0, trim_fraction=1.0)
     alone = icp(pts, nrm, obs, Rw, tw, **kw)
-    assert rotation_error_deg(alone.R, R) > 90.0 and alone.start == 0      # ICP alone stays turned
+    assert rotation_angle_deg(alone.R, R) > 90.0 and alone.start == 0      # ICP alone stays turned
     both = icp(pts, nrm, obs, Rw, tw, alternatives=turned_starts(Rw, tw, turns), **kw)
     assert both.start == 1 + z_turn
-    assert rotation_error_deg(both.R, R) < 0.3 and np.linalg.norm(both.t - t) < 0.5, both
+    assert rotation_angle_deg(both.R, R) < 0.3 and np.linalg.norm(both.t - t) < 0.5, both
     assert both.fitness > alone.fitness + 0.02
     # A start that is already right keeps its result exactly: the extra starts only compete.
     right = icp(pts, nrm, obs, R, t + [2.0, 0.0, 0.0], **kw)
@@ -151,7 +152,7 @@ def test_icp_alternatives_recover_a_turned_estimate(carton, carton_surface):
     assert np.allclose(right_alt.R, right.R, atol=1e-12) and np.allclose(right_alt.t, right.t, atol=1e-9)
     # Without a coarse stage (few points) the final fitness decides.
     few = icp(pts, nrm, obs[:600], Rw, tw, alternatives=turned_starts(Rw, tw, turns), **kw)
-    assert few.start == 1 + z_turn and rotation_error_deg(few.R, R) < 0.5
+    assert few.start == 1 + z_turn and rotation_angle_deg(few.R, R) < 0.5
     with pytest.raises(ValueError, match=r"alternatives\[0\]"):
         icp(pts, nrm, obs, R, t, alternatives=[(-np.eye(3), t)])
 

@@ -6,11 +6,11 @@ import json
 import numpy as np
 
 from conftest import random_rotations, run_module
-from dltpose.builtin_models import ICBIN_MODELS_DIR, make_coffee_cup, make_juice_carton
-from dltpose.dlt import check_keypoints, solve_dlt
-from dltpose.keypoints import (amplification, bbox_keypoints, fps_keypoints, load_keypoints, make_keypoints,
+from dltpose.datasets.builtin_models import ICBIN_MODELS_DIR, make_coffee_cup, make_juice_carton
+from dltpose.pose.dlt import check_keypoints, solve_dlt
+from dltpose.geometry.keypoints import (amplification, bbox_keypoints, fps_keypoints, load_keypoints, make_keypoints,
                                symmetric_keypoints, symmetric_order)
-from dltpose.shape import oriented_bounding_box, sample_surface
+from dltpose.geometry.shape import oriented_bounding_box, sample_surface
 
 
 def test_symmetric_keypoints_of_the_cup():

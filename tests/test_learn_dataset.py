@@ -11,18 +11,18 @@ import pytest
 import torch
 
 from conftest import run_module
-from dltpose import augment as aug
-from dltpose import gt as gtmaps
+from dltpose.learn import augment as aug
+from dltpose.geometry import dense_maps as gtmaps
 from dltpose.bop import layout
 from dltpose.bop.camera import load_scene_camera
 from dltpose.bop.gt_exr import read_gt_exr
 from dltpose.bop.images import read_depth, read_mask, read_rgb
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
-from dltpose.crop import apply_crop, backproject_crop, crop_box, crop_indices, make_input
-from dltpose.dataset import (ImageGroupedSampler, InstanceDataset, complete_scenes, index_instances,
+from dltpose.learn.crop import apply_crop, backproject_crop, crop_box, crop_indices, make_input
+from dltpose.learn.samples import (ImageGroupedSampler, InstanceDataset, complete_scenes, index_instances,
                              load_object_specs)
 from dltpose.errors import BopFormatError, DatasetNotFoundError, DltposeError
-from dltpose.keypoints import KeypointSet, load_keypoints, save_keypoints, symmetric_order
+from dltpose.geometry.keypoints import KeypointSet, load_keypoints, save_keypoints, symmetric_order
 
 S = 32   # crop size used on the tiny split (its images are 160 x 120)
 

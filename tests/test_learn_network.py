@@ -1,4 +1,4 @@
-"""RadialNet (dltpose.network) and the DLTPose losses (dltpose.losses)."""
+"""RadialNet (dltpose.learn.network) and the DLTPose losses (dltpose.learn.losses)."""
 from __future__ import annotations
 
 import math
@@ -8,10 +8,10 @@ import pytest
 import torch
 import torchvision
 
-from dltpose.losses import (LossWeights, hard_bins, nocs_affines_from_rotations, nocs_loss,
+from dltpose.learn.losses import (LossWeights, hard_bins, nocs_affines_from_rotations, nocs_loss,
                             pseudo_symmetric_loss, radial_loss, soft_bins, stack_affines,
                             straight_through_bins, total_loss)
-from dltpose.network import (BACKBONES, PretrainedWeightsError, RadialNet, build_network,
+from dltpose.learn.network import (BACKBONES, PretrainedWeightsError, RadialNet, build_network,
                              count_parameters, network_config)
 
 

@@ -107,8 +107,8 @@ def exact_pose_stage(data: Path, obj_id: int, n: int = 3):
     """Up to n samples of ``obj_id`` with >= 150 target pixels, each with the pose stage (DLT +
     RANSAC + ICP) run on its exact radial targets put back in the stored keypoint order:
     yields (sample, (R, t, ratio, R0, t0, ...)). At least one is required."""
-    from dltpose.crop import CropInfo, backproject_crop
-    from dltpose.dataset import InstanceDataset
+    from dltpose.learn.crop import CropInfo, backproject_crop
+    from dltpose.learn.samples import InstanceDataset
     from dltpose.infer import load_surfaces, pose_from_radial
     ds = InstanceDataset(data / "icbin", "train_pbr", [obj_id], crop_size=64)
     surf = load_surfaces(data / "icbin" / "models", [obj_id])
@@ -135,22 +135,22 @@ def exact_pose_stage(data: Path, obj_id: int, n: int = 3):
 
 def test_pose_stage_recovers_the_ground_truth_from_exact_radial_maps(data):
     """Radial targets (exact, from the EXR) through DLT + RANSAC + ICP give the GT pose."""
-    from dltpose.pose import rotation_error_deg
+    from dltpose.geometry.rotations import rotation_angle_deg
     for s, (R, t, *_) in exact_pose_stage(data, 2):
         R_gt, t_gt = s["R_gt"].numpy().astype(np.float64), s["t_gt_mm"].numpy().astype(np.float64)
-        assert np.linalg.norm(t - t_gt) < 2.0 and rotation_error_deg(R, R_gt) < 1.0
+        assert np.linalg.norm(t - t_gt) < 2.0 and rotation_angle_deg(R, R_gt) < 1.0
 
 
 def test_pose_stage_on_the_cups_canonical_targets_gives_an_equivalent_pose(data):
     """The cup's exact targets (canonical pose, continuous symmetry about z) through DLT + RANSAC
     + ICP give the canonical pose, which differs from the GT pose by a turn about the cup's axis
     only: same axis in the camera, same translation."""
-    from dltpose.pose import rotation_error_deg
+    from dltpose.geometry.rotations import rotation_angle_deg
     for s, (R, t, _, R0, t0, *_) in exact_pose_stage(data, 1):
         R_c = s["R_target"].numpy().astype(np.float64)
         R_gt, t_gt = s["R_gt"].numpy().astype(np.float64), s["t_gt_mm"].numpy().astype(np.float64)
         # RANSAC-Umeyama on the DLT's points: the canonical pose itself
-        assert rotation_error_deg(R0, R_c) < 1.0 and np.linalg.norm(t0 - t_gt) < 2.0
+        assert rotation_angle_deg(R0, R_c) < 1.0 and np.linalg.norm(t0 - t_gt) < 2.0
         # ICP may slide about the axis (the cup is the same there): same axis, same translation
         for Rx, tx in ((R0, t0), (R, t)):
             assert np.degrees(np.arccos(np.clip((Rx @ [0, 0, 1]) @ (R_gt @ [0, 0, 1]), -1, 1))) < 1.5

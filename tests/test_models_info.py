@@ -9,7 +9,8 @@ from scipy.spatial.distance import pdist
 from conftest import run_module
 from dltpose import bop
 from dltpose.bop.ply import Mesh
-from dltpose.models_info import compute_model_info, compute_models_info, max_pairwise_distance
+from dltpose.datasets.models_info import compute_model_info, compute_models_info
+from dltpose.geometry.shape import max_pairwise_distance
 
 
 def test_real_ycbv_scans_give_bops_published_diameters(ycbv_models):

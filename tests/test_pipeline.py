@@ -20,8 +20,8 @@ import pytest
 
 from conftest import REPO
 from pipelines import config as C
-from pipelines.graph import Plan, Stage, StageFailed, Step, execute, input_hashes, load_record
-from pipelines.runner import Console, RunLog, clean_line, run_command
+from pipelines.engine.graph import Plan, Stage, StageFailed, Step, execute, input_hashes, load_record
+from pipelines.engine.runner import Console, RunLog, clean_line, run_command
 from pipelines.stages import STAGE_NAMES, STAGES
 
 # The tiny preset cut down to seconds per stage: 2 training frames, 1 test frame at 160x120,
@@ -250,7 +250,7 @@ def test_a_failing_stage_stops_the_pipeline_with_its_error_line(run_a, tmp_path)
 
 def test_one_pipeline_per_run_folder(tmp_path):
     from dltpose.errors import DltposeError
-    from pipelines.graph import lock_run_dir
+    from pipelines.engine.graph import lock_run_dir
     held = lock_run_dir(tmp_path)
     try:
         with pytest.raises(DltposeError, match=rf"in use by another pipeline \(pid {os.getpid()}\)"):
@@ -389,7 +389,7 @@ def test_hashes_change_only_downstream_of_a_setting():
 # --- what the stages run ------------------------------------------------------------------------
 
 def _plan(name: str, cfg: dict, run: Path, resume: bool = False):
-    from pipelines.graph import Context
+    from pipelines.engine.graph import Context
     return next(s for s in STAGES if s.name == name).plan(Context(run, cfg, resume))
 
 
@@ -515,7 +515,7 @@ def test_kill_9_of_the_runner_kills_the_commands_workers_too(tmp_path):
               "open(sys.argv[1], 'w').write(str(p.pid)); time.sleep(300)")
     runner = textwrap.dedent(f"""
         import sys
-        from pipelines.runner import Console, RunLog, run_command
+        from pipelines.engine.runner import Console, RunLog, run_command
         run_command([sys.executable, "-c", {worker!r}, {str(pidfile)!r}], RunLog({str(tmp_path / 'log')!r}), "w",
                     Console(open("/dev/null", "w")))
     """)

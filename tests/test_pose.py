@@ -8,9 +8,9 @@ import pytest
 
 from conftest import random_rotations
 from dltpose import bop
-from dltpose.pose import (icp, ransac_umeyama, rotation_error_deg, rotation_from_axis_angle, umeyama,
-                          umeyama_batch)
-from dltpose.shape import sample_surface
+from dltpose.geometry.rotations import rotation_angle_deg, rotation_from_axis_angle
+from dltpose.pose import icp, ransac_umeyama, umeyama, umeyama_batch
+from dltpose.geometry.shape import sample_surface
 
 
 def _transform(R, t, pts):
@@ -156,7 +156,7 @@ def test_ransac_noisy_with_30_percent_outliers(rng):
         R, t, obj, cam, good = _correspondences(rng, 5000, 0.3, 1.0)
         res = ransac_umeyama(obj, cam, inlier_thresh_mm=5.0, seed=1)
         assert np.linalg.norm(res.t - t) < 1.0
-        assert rotation_error_deg(res.R, R) < 0.5
+        assert rotation_angle_deg(res.R, R) < 0.5
         assert np.isclose(np.linalg.det(res.R), 1.0)
         assert res.inliers.shape == (5000,) and res.n_inliers == res.inliers.sum()
         assert (res.inliers & good).sum() > 0.99 * good.sum()   # 5 mm ~ 4.6 sigma of a 3D residual
@@ -179,13 +179,13 @@ def test_ransac_is_deterministic_in_seed(rng):
     assert a.n_hypotheses == b.n_hypotheses
     c = ransac_umeyama(obj, cam, 5.0, seed=8, confidence=1.0, iterations=100)
     assert c.n_hypotheses == 100                                # confidence 1: every hypothesis scored
-    assert np.linalg.norm(c.t - t) < 1.0 and rotation_error_deg(c.R, R) < 0.5
+    assert np.linalg.norm(c.t - t) < 1.0 and rotation_angle_deg(c.R, R) < 0.5
 
 
 def test_ransac_high_outlier_rate(rng):
     R, t, obj, cam, _ = _correspondences(rng, 2000, 0.6, 1.0)
     res = ransac_umeyama(obj, cam, 5.0, seed=0)
-    assert np.linalg.norm(res.t - t) < 1.0 and rotation_error_deg(res.R, R) < 0.5
+    assert np.linalg.norm(res.t - t) < 1.0 and rotation_angle_deg(res.R, R) < 0.5
 
 
 def test_ransac_rejects_bad_input():
@@ -205,7 +205,7 @@ def test_ransac_rejects_bad_input():
 
 @pytest.fixture(scope="module")
 def carton():
-    from dltpose.builtin_models import make_juice_carton
+    from dltpose.datasets.builtin_models import make_juice_carton
     return make_juice_carton()
 
 
@@ -231,7 +231,7 @@ def _check_icp_converges(mesh, rng, n_poses=3):
         res = icp(model_pts, model_nrm, obs, R0, t0)
         assert res.converged
         assert np.linalg.norm(res.t - t) < 0.5, (k, res)
-        assert rotation_error_deg(res.R, R) < 0.2, (k, res)
+        assert rotation_angle_deg(res.R, R) < 0.2, (k, res)
         assert res.fitness > 0.99 and res.rmse_mm < 0.3
         assert np.isclose(np.linalg.det(res.R), 1.0)
 
@@ -252,7 +252,7 @@ def test_icp_with_20_percent_outliers(carton, rng):
     mixed = np.concatenate([obs, clutter])[rng.permutation(3000)]
     R0, t0 = _perturb(rng, R, t, 5.0, 10.0)
     res = icp(model_pts, model_nrm, mixed, R0, t0)
-    assert np.linalg.norm(res.t - t) < 0.5 and rotation_error_deg(res.R, R) < 0.3, res
+    assert np.linalg.norm(res.t - t) < 0.5 and rotation_angle_deg(res.R, R) < 0.3, res
     assert 0.8 <= res.fitness < 0.9                    # the clutter near the surface counts too
     untrimmed = icp(model_pts, model_nrm, mixed, R0, t0, trim_fraction=1.0, max_dist_mm=50.0)
     assert np.linalg.norm(untrimmed.t - t) > np.linalg.norm(res.t - t)
@@ -281,7 +281,7 @@ def test_icp_pure_translation_on_a_box(rng):
     obs = sample_surface(box, 3000, seed=1) + [0.0, 0.0, 600.0]   # R = I, t = (0, 0, 600)
     res = icp(model_pts, model_nrm, obs, np.eye(3), np.array([4.0, -3.0, 602.0]))
     assert res.converged and np.allclose(res.t, [0.0, 0.0, 600.0], atol=0.05)
-    assert rotation_error_deg(res.R, np.eye(3)) < 0.05
+    assert rotation_angle_deg(res.R, np.eye(3)) < 0.05
 
 
 def test_icp_is_deterministic_and_checks_input(carton, rng):

@@ -10,7 +10,7 @@ import pytest
 from dltpose import bop
 from dltpose.datasets import open_dataset
 from dltpose.errors import BopFormatError, DatasetNotFoundError
-from dltpose.presets import available_presets, load_preset
+from dltpose.datasets.presets import available_presets, load_preset
 
 N_OBJECTS = {"icbin": 2, "lm": 15, "lmo": 8, "tless": 30, "tudl": 3, "itodd": 28, "hb": 33, "ycbv": 21}
 

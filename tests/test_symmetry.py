@@ -1,4 +1,4 @@
-"""Symmetry detection (dltpose.symmetry): shapes with known symmetry groups, the built-in IC-BIN
+"""Symmetry detection (dltpose.geometry.symmetry): shapes with known symmetry groups, the built-in IC-BIN
 models, the real YCB-V scans, and ``python -m dltpose.models_info --symmetries``."""
 from __future__ import annotations
 
@@ -8,11 +8,16 @@ import pytest
 from conftest import random_rotations, run_module
 from dltpose import bop
 from dltpose.bop.ply import Mesh
-from dltpose.builtin_models import cylinder, extrude_x, make_coffee_cup, make_juice_carton, revolve, signed_volume
-from dltpose.models_info import compute_model_info
-from dltpose.shape import chamfer, sample_surface
-from dltpose.symmetry import (_Params, _Surface, _try_continuous, _try_rotation, axis_angle, detect_symmetries,
-                              rotation_about, rotation_distance_deg, surface_deviation)
+from dltpose.datasets.builtin_models import cylinder, extrude_x, make_coffee_cup, make_juice_carton, revolve, signed_volume
+from dltpose.datasets.models_info import compute_model_info
+from dltpose.geometry.shape import chamfer, sample_surface
+from dltpose.geometry.rotations import axis_angle, rotation_about
+from dltpose.geometry.symmetry import _Params, _Surface, _try_continuous, _try_rotation, detect_symmetries, surface_deviation
+
+
+def rotation_distance_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    """Angle (degrees) of Ra Rb^T from its trace (independent of the library's chord formula)."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(Ra @ Rb.T) - 1.0) / 2.0, -1.0, 1.0))))
 
 
 # --- shapes ----------------------------------------------------------------------------------
@@ -175,10 +180,10 @@ def test_cylinder_is_continuous_about_its_axis_plus_a_perpendicular_flip(pose):
 
 
 def test_detected_symmetries_expand_as_bop_does_into_transforms_that_all_fit(pose):
-    """BOP's tools (here dltpose.pose_error, as bop_toolkit) compose each discrete symmetry with
+    """BOP's tools (here dltpose.eval.deprecated, as bop_toolkit) compose each discrete symmetry with
     the rotations about each continuous axis: the single flip recorded for a cylinder then
     stands for all of its flips."""
-    from dltpose.pose_error import symmetry_transforms
+    from dltpose.eval.deprecated import symmetry_transforms
 
     P, t = pose
     mesh = posed(Mesh(*cylinder(30.0, -40.0, 40.0, 256)), P, t)

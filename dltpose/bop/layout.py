@@ -8,6 +8,10 @@
     ROOT/DATASET/SPLIT/SCENEID/rgb/IMID.png, depth/IMID.png
     ROOT/DATASET/SPLIT/SCENEID/mask/IMID_GTID.png, mask_visib/IMID_GTID.png
     ROOT/DATASET/test_targets_bop19.json
+
+and the project's additions beside BOP's files: ``SPLIT/SCENEID/gt/IMID.exr`` (exact per-pixel
+ground truth, :mod:`dltpose.bop.gt_exr`), ``SPLIT/SCENEID/scene_gt_coco.json`` and
+``DATASET/keypoints/obj_OBJID.json`` (the keypoints the radial channels refer to, mm).
 """
 from __future__ import annotations
 
@@ -40,6 +44,16 @@ def model_ids(models_dir: str | Path) -> list[int]:
     if not d.is_dir():
         return []
     return sorted(int(m.group(1)) for f in d.iterdir() if (m := _OBJ_RE.match(f.name)))
+
+
+def keypoints_dir(dataset_dir: str | Path) -> Path:
+    """``DATASET/keypoints``: the keypoint files of a generated dataset."""
+    return Path(dataset_dir) / "keypoints"
+
+
+def keypoints_path(keypoints_folder: str | Path, obj_id: int) -> Path:
+    """``obj_OBJID.json`` in a keypoints folder (:func:`keypoints_dir`, or one given by the user)."""
+    return Path(keypoints_folder) / f"obj_{int(obj_id):06d}.json"
 
 
 def scene_dir(split_dir: str | Path, scene_id: int) -> Path:

@@ -363,26 +363,3 @@ def collate(batch: list) -> tuple[list[torch.Tensor], list[dict[str, Any]]]:
     """DataLoader collate for detection: a list of images and a list of targets (sizes may differ)."""
     images, targets = zip(*batch)
     return list(images), list(targets)
-
-
-def holdout(keys: Sequence[tuple[int, int]], val_fraction: float) -> tuple[list[int], list[int]]:
-    """Split sample indices into (train, validation) by ``(scene_id, im_id)`` keys.
-
-    With two or more scenes, whole scenes are held out (frames of one scene share objects and
-    lighting, so held-out frames of a training scene would flatter the score): the last
-    ``max(1, round(val_fraction * n_scenes))`` scenes by id, at most ``n_scenes - 1``. With a
-    single scene, its last ``max(1, round(val_fraction * n_images))`` images (at most
-    ``n_images - 1``). ``val_fraction`` 0, or a single image, gives no validation set."""
-    if not 0.0 <= val_fraction < 1.0:
-        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
-    idx = list(range(len(keys)))
-    if val_fraction == 0.0 or len(keys) < 2:
-        return idx, []
-    scenes = sorted({s for s, _ in keys})
-    if len(scenes) >= 2:
-        n_val = min(max(1, round(val_fraction * len(scenes))), len(scenes) - 1)
-        held = set(scenes[-n_val:])
-        return [i for i in idx if keys[i][0] not in held], [i for i in idx if keys[i][0] in held]
-    order = sorted(idx, key=lambda i: keys[i])
-    n_val = min(max(1, round(val_fraction * len(keys))), len(keys) - 1)
-    return sorted(order[:-n_val]), sorted(order[-n_val:])

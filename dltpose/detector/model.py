@@ -32,7 +32,7 @@ from torchvision.models.detection.backbone_utils import mobilenet_backbone, resn
 from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
 from torchvision.ops.misc import FrozenBatchNorm2d
 
-from dltpose.checkpoint import CheckpointError, load_checkpoint
+from dltpose.learn.checkpoint import CheckpointError, load_checkpoint
 from dltpose.errors import DltposeError
 
 BACKBONES = ("resnet50", "resnet18", "resnet34", "mobilenet_v3")

@@ -20,7 +20,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from dltpose.checkpoint import CheckpointError
+from dltpose.learn.checkpoint import CheckpointError
 from dltpose.detector.model import build_from_config, read_detector_checkpoint
 from dltpose.errors import DltposeError
 

@@ -19,7 +19,7 @@ same curve as one uninterrupted run.
 
 **Validation.** ``--val-fraction`` (default 0.1) of the data is held out: whole scenes (the last
 ones by id) when the split has several, else the last images of the single scene (see
-:func:`dltpose.detector.data.holdout`). The validation score is the mean Mask R-CNN training
+:func:`dltpose.learn.splits.split_images`, the rule the radial network uses too). The validation score is the mean Mask R-CNN training
 loss (sum of its five terms) over the held-out images, computed without gradients, with batch
 norms using their running statistics and the proposal sampling seeded, so it is deterministic
 and does not touch the training random state. Without a validation set, ``best.pt`` is chosen
@@ -46,11 +46,12 @@ import torch
 from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
-from dltpose.checkpoint import CheckpointError, check_finite, rng_state, save_checkpoint, seed_everything, set_rng_state
-from dltpose.cli import note, run_cli
-from dltpose.detector.data import CocoDetectionDataset, collate, holdout
+from dltpose.learn.checkpoint import CheckpointError, check_finite, rng_state, save_checkpoint, seed_everything, set_rng_state
+from dltpose.cli import add_device_argument, choose_device, note, run_cli
+from dltpose.detector.data import CocoDetectionDataset, collate
 from dltpose.detector.model import (BACKBONES, build_from_config, detector_checkpoint, detector_config,
                                     read_detector_checkpoint)
+from dltpose.learn.splits import split_images
 from dltpose.errors import DatasetNotFoundError, DltposeError
 
 WARMUP_START = 1e-3           # first lr factor of the warm-up
@@ -106,7 +107,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--max-steps", type=int, help="stop after this many steps in all (schedule unchanged)")
     p.add_argument("--workers", type=int, help=f"data loading processes (default {d['workers']})")
     p.add_argument("--seed", type=int, help=f"default {d['seed']}")
-    p.add_argument("--device", type=str, help="cpu or cuda (default: cuda when available)")
+    add_device_argument(p, default=None)
     p.add_argument("--out", type=str, help=f"run folder (default {d['out']})")
     p.add_argument("--resume", action="store_true", help="continue OUT/last.pt")
     return p
@@ -216,7 +217,7 @@ def _datasets(cfg: dict[str, Any]) -> tuple[CocoDetectionDataset, Subset, Subset
         raise DatasetNotFoundError(f"{ddir}: no such dataset folder (--data {cfg['data']} --dataset {cfg['dataset']})")
     full = CocoDetectionDataset(ddir, cfg["split"], obj_ids=cfg["obj_ids"], min_visib=cfg["min_visib"],
                                 augment=cfg["augment"], seed=cfg["seed"])
-    tr, va = holdout(full.keys(), cfg["val_fraction"])
+    tr, va = split_images(full.keys(), cfg["val_fraction"])
     plain = copy.copy(full)
     plain.augment = False
     return full, Subset(full, tr), (Subset(plain, va) if va else None)
@@ -226,12 +227,7 @@ def train(cfg: dict[str, Any], out: Path, resume: dict[str, Any] | None) -> dict
     """Run (or continue) the training described by ``cfg``; returns a summary dict."""
     from torch.utils.tensorboard import SummaryWriter   # slow import, only when training
 
-    try:
-        device = torch.device(cfg["device"] or ("cuda" if torch.cuda.is_available() else "cpu"))
-    except RuntimeError:
-        raise DltposeError(f"--device {cfg['device']}: not a torch device (use cpu, cuda or cuda:N)") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise DltposeError(f"--device {cfg['device']}: CUDA is not available here (torch {torch.__version__})")
+    device = choose_device(cfg["device"])
     full, train_ds, val_ds = _datasets(cfg)
     n_train = len(train_ds)
     seed_everything(cfg["seed"])

@@ -1,0 +1,129 @@
+"""Finding a dataset's object models: a BOP root, a custom folder, or the built-in IC-BIN stand-ins.
+
+    open_dataset("icbin")                      # no root: built-in stand-in models (one notice line)
+    open_dataset("ycbv", bop_path="/data/bop") # ROOT/ycbv/models/obj_000001.ply ...
+    open_dataset("mybin", bop_path=ROOT)       # custom: ROOT/mybin/models/*.ply [+ dataset.yaml, camera.json]
+
+The BOP root comes from ``bop_path`` (the CLIs' ``--bop-path``) or the ``BOP_PATH`` environment
+variable. Everything returned is in BOP units: models in mm, camera K in px.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from dltpose.bop.camera import load_camera
+from dltpose.bop.layout import BOP_PATH_ENV, bop_root, model_ids, model_path
+from dltpose.bop.models_info import ModelInfo, load_models_info
+from dltpose.cli import note
+from dltpose.errors import DatasetNotFoundError
+from dltpose.datasets.models_info import compute_models_info
+from dltpose.datasets.presets import DatasetPreset, available_presets, custom_preset, load_preset, with_camera
+
+BOP_DATASETS_PAGE = "https://bop.felk.cvut.cz/datasets/"
+_noticed: set[str] = set()
+
+
+@dataclass(frozen=True)
+class DatasetSource:
+    """Where a dataset's data lives. ``dataset_dir`` is ``ROOT/NAME`` (None for built-in models);
+    ``models_dir`` holds ``obj_OBJID.ply`` in mm; ``builtin`` says the models are stand-ins."""
+    preset: DatasetPreset
+    dataset_dir: Path | None
+    models_dir: Path
+    models_info: dict[int, ModelInfo]
+    builtin: bool
+
+    @property
+    def name(self) -> str:
+        return self.preset.name
+
+    @property
+    def obj_ids(self) -> list[int]:
+        return self.preset.obj_ids
+
+    def model_path(self, obj_id: int) -> Path:
+        return model_path(self.models_dir, obj_id)
+
+    def split_dir(self, split: str) -> Path:
+        if self.dataset_dir is None:
+            raise DatasetNotFoundError(f"dataset {self.name!r} has no BOP root, so it has no split {split!r}: "
+                                       f"give --bop-path ROOT (or set {BOP_PATH_ENV}) with ROOT/{self.name}/{split}/")
+        return self.dataset_dir / split
+
+
+def _download_hint(name: str) -> str:
+    return (f"download {name}_base.zip and {name}_models.zip (and {name}_test_bop19.zip for testing) from "
+            f"{BOP_DATASETS_PAGE} and unzip them into ROOT, then pass --bop-path ROOT or set {BOP_PATH_ENV}=ROOT")
+
+
+def _models_info(models_dir: Path) -> dict[int, ModelInfo]:
+    path = models_dir / "models_info.json"
+    if path.is_file():
+        return load_models_info(path)
+    note(f"{path} not found: computing diameters and bounding boxes from the models "
+         f"(write it once with: python -m dltpose.models_info --models {models_dir})")
+    return compute_models_info(models_dir)
+
+
+def _check_models(preset: DatasetPreset, models_dir: Path, infos: dict[int, ModelInfo]) -> None:
+    for obj_id in preset.obj_ids:
+        p = model_path(models_dir, obj_id)
+        if not p.is_file():
+            raise DatasetNotFoundError(f"object {obj_id} of dataset {preset.name!r} has no model: {p} not found")
+        if obj_id not in infos:
+            raise DatasetNotFoundError(f"object {obj_id} of dataset {preset.name!r} is missing from "
+                                       f"{models_dir / 'models_info.json'} (recompute it with python -m "
+                                       f"dltpose.datasets.models_info --models {models_dir})")
+
+
+def open_dataset(name: str, bop_path: str | Path | None = None) -> DatasetSource:
+    """Resolve ``name`` to its preset and models (see the module docstring for the search order)."""
+    root = bop_root(bop_path)
+    known = name in available_presets()
+    if root is None:
+        if not known:
+            raise DatasetNotFoundError(
+                f"unknown dataset {name!r}: presets are {', '.join(available_presets())}; a custom dataset is a "
+                f"folder ROOT/{name}/models/obj_000001.ply ... in BOP layout, named with --bop-path ROOT "
+                f"(no --bop-path given and {BOP_PATH_ENV} is not set)")
+        preset = load_preset(name)
+        if preset.builtin_models is None:
+            raise DatasetNotFoundError(
+                f"dataset {name!r} needs its object models, and no BOP root was given (--bop-path ROOT, or "
+                f"{BOP_PATH_ENV}, which is not set); the models are looked for at ROOT/{name}/{preset.models_dir}/"
+                f"obj_000001.ply ...: {_download_hint(name)}")
+        if name not in _noticed:
+            _noticed.add(name)
+            note(f"{preset.title.split(' (')[0]}: no BOP root given, so using the built-in stand-in models in "
+                 f"{preset.builtin_models}; for the real ones, {_download_hint(name)}")
+        infos = load_models_info(preset.builtin_models / "models_info.json")
+        _check_models(preset, preset.builtin_models, infos)
+        return DatasetSource(preset, None, preset.builtin_models, infos, builtin=True)
+
+    if not root.is_dir():
+        raise DatasetNotFoundError(f"BOP root {root} does not exist (from --bop-path or {BOP_PATH_ENV})")
+    dataset_dir = root / name
+    if known:
+        preset = load_preset(name)
+        models_dir = dataset_dir / preset.models_dir
+        if not model_ids(models_dir):
+            raise DatasetNotFoundError(f"dataset {name!r}: no models at {models_dir}/obj_000001.ply ...; "
+                                       f"{_download_hint(name)}")
+        cam_file = dataset_dir / preset.camera_file
+        if cam_file.is_file():
+            preset = with_camera(preset, load_camera(cam_file))
+    else:
+        models_dir = dataset_dir / "models"
+        ids = model_ids(models_dir)
+        if not ids:
+            raise DatasetNotFoundError(
+                f"unknown dataset {name!r}: it is not a preset ({', '.join(available_presets())}) and "
+                f"{models_dir} holds no models named obj_OBJID.ply (six-digit ids, millimetres)")
+        preset = custom_preset(name, dataset_dir, ids)
+        cam_file = dataset_dir / preset.camera_file
+        if cam_file.is_file():
+            preset = with_camera(preset, load_camera(cam_file))
+    infos = _models_info(models_dir)
+    _check_models(preset, models_dir, infos)
+    return DatasetSource(preset, dataset_dir, models_dir, infos, builtin=False)

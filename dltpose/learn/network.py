@@ -1,0 +1,303 @@
+"""DLTPose's network: a fully convolutional ResNet encoder-decoder for RGB-D crops.
+
+    from dltpose.learn.network import RadialNet, build_network, network_config
+    net = RadialNet(n_keypoints=4, backbone="resnet18", n_objects=1, in_channels=4)
+    out = net(x)                        # x: (B, 4, H, W), H and W divisible by 32
+    out["radial"]                       # (B, N_k, H, W), >= 0, decimetres
+    out["nocs"]                         # (B, 3, H, W), NOCS coordinates (unitless, ~[0, 1])
+
+Architecture (after PVNet's ResNet encoder-decoder, as the DLTPose paper uses it):
+
+* **Encoder**: a torchvision ResNet (``BACKBONES``) without its pooling and fc layers, with a
+  ``in_channels``-channel first convolution (RGB-D: 4). Its stages and strides:
+  stem ``conv1-bn1-relu`` (stride 2), ``maxpool + layer1`` (4), ``layer2`` (8), ``layer3`` (16),
+  ``layer4`` (32). ``layer4``'s output is the decoder's base.
+* **Input block**: one 3x3 conv-BN-ReLU on the raw input (stride 1), so that the last decoder
+  stage sees full-resolution image features.
+* **Decoder**: five up-sampling stages, each ``bilinear x2 -> concat(skip) -> 2 x (3x3 conv-BN-ReLU)``.
+  The **five skip connections**, in decoder order, are:
+
+  1. ``layer3`` (stride 16)
+  2. ``layer2`` (stride 8)
+  3. ``layer1`` (stride 4)
+  4. the stem, after ``relu`` and before ``maxpool`` (stride 2)
+  5. the input block (stride 1, input resolution)
+
+* **Head**: a 1x1 conv to ``n_objects * (N_k + 3)`` channels; object ``o`` owns channels
+  ``[o * (N_k + 3), (o + 1) * (N_k + 3))``: first its N_k radial maps, then its 3 NOCS maps.
+  With ``n_objects > 1`` (one model per dataset) ``obj_index`` picks each sample's group (a
+  batched gather). Radial channels pass through ``softplus`` (default) so that they are
+  non-negative with a non-zero gradient everywhere (a plain ReLU can die at initialisation);
+  ``radial_activation="relu"`` gives the paper's ReLU, with the radial biases initialised to
+  +1 dm so that no unit starts dead. NOCS channels are linear (no activation): the NOCS losses
+  pull them into [0, 1], and a sigmoid would saturate at the box faces. The head's weights start
+  small (std 0.01) and its NOCS biases at 0.5, so every pixel starts near the box centre.
+
+Decoder widths (output channels of the stages at strides 16, 8, 4, 2, 1): by default those of the
+encoder's skips ``(C_layer3, C_layer2, C_layer1, 64, 32)`` (ResNet-18/34: 256, 128, 64, 64, 32;
+ResNet-50/101/152: 1024, 512, 256, 64, 32); ``decoder_width=w`` gives ``(8w, 4w, 2w, w, w)``.
+All normalisation is ``nn.BatchNorm2d``, so ``nn.SyncBatchNorm.convert_sync_batchnorm`` works.
+
+State-dict keys are part of the checkpoint format and must stay stable: ``encoder.*`` (torchvision's
+own names: ``encoder.conv1``, ``encoder.bn1``, ``encoder.layer1`` ... ``encoder.layer4``),
+``input_block.*``, ``decoder.0`` ... ``decoder.4`` (stride 16 ... 1) and ``head.*``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import torchvision
+
+from dltpose.errors import DltposeError
+
+BACKBONES: tuple[str, ...] = ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
+RADIAL_ACTIVATIONS: tuple[str, ...] = ("softplus", "relu")
+#: Output stride of the encoder; input height and width must be multiples of it.
+STRIDE = 32
+#: Width of the input block (the stride-1 skip).
+INPUT_BLOCK_WIDTH = 32
+#: Initial bias (decimetres) of the radial channels when ``radial_activation == "relu"``.
+RELU_RADIAL_BIAS_DM = 1.0
+
+
+class PretrainedWeightsError(DltposeError, ValueError):
+    """A pretrained-weights file is missing, unreadable or does not fit the chosen backbone."""
+
+
+def _skip_channels(backbone: str) -> tuple[int, int, int, int, int]:
+    """Output channels of (stem, layer1, layer2, layer3, layer4) for a backbone name."""
+    if backbone in ("resnet18", "resnet34"):
+        return 64, 64, 128, 256, 512
+    return 64, 256, 512, 1024, 2048
+
+
+def _conv_bn_relu(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout),
+                         nn.ReLU(inplace=True))
+
+
+class UpBlock(nn.Module):
+    """Bilinear x2 up-sampling, concatenation with a skip, two 3x3 conv-BN-ReLU.
+
+    forward(x (B, c_in, h, w), skip (B, c_skip, 2h, 2w)) -> (B, c_out, 2h, 2w).
+    """
+
+    def __init__(self, c_in: int, c_skip: int, c_out: int):
+        super().__init__()
+        self.conv = nn.Sequential(_conv_bn_relu(c_in + c_skip, c_out), _conv_bn_relu(c_out, c_out))
+
+    def forward(self, x: torch.Tensor, skip: torch.Tensor) -> torch.Tensor:
+        x = F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+        return self.conv(torch.cat([x, skip], dim=1))
+
+
+def _make_encoder(backbone: str, in_channels: int) -> nn.Module:
+    """A randomly initialised torchvision ResNet without avgpool/fc, conv1 taking ``in_channels``."""
+    resnet = getattr(torchvision.models, backbone)(weights=None)
+    resnet.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
+    nn.init.kaiming_normal_(resnet.conv1.weight, mode="fan_out", nonlinearity="relu")
+    del resnet.avgpool, resnet.fc
+    return resnet
+
+
+class RadialNet(nn.Module):
+    """DLTPose's encoder-decoder: radial maps (dm, >= 0) and NOCS maps from an RGB-D crop.
+
+    Args:
+        n_keypoints: N_k, the number of radial channels per object.
+        backbone: one of ``BACKBONES``.
+        n_objects: number of objects sharing the network (the head has one (N_k + 3)-channel group
+            per object; ``forward`` then needs ``obj_index``).
+        in_channels: input channels (4 for RGB-D).
+        pretrained: optional path of a torchvision ResNet ``state_dict`` (``.pth``) for the
+            encoder; conv1 is adapted to ``in_channels`` (see ``load_pretrained_backbone``).
+        decoder_width: ``None`` for the encoder's skip widths, or ``w`` for (8w, 4w, 2w, w, w).
+        radial_activation: ``"softplus"`` (default) or ``"relu"`` (bias initialised to +1 dm).
+    """
+
+    def __init__(self, n_keypoints: int, backbone: str = "resnet18", n_objects: int = 1,
+                 in_channels: int = 4, pretrained: str | Path | None = None,
+                 decoder_width: int | None = None, radial_activation: str = "softplus"):
+        super().__init__()
+        if backbone not in BACKBONES:
+            raise ValueError(f"unknown backbone {backbone!r}; choose one of {', '.join(BACKBONES)}")
+        for name, value in (("n_keypoints", n_keypoints), ("n_objects", n_objects),
+                            ("in_channels", in_channels)):
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if decoder_width is not None and (not isinstance(decoder_width, int) or decoder_width < 1):
+            raise ValueError(f"decoder_width must be None or a positive integer, got {decoder_width!r}")
+        if radial_activation not in RADIAL_ACTIVATIONS:
+            raise ValueError(f"unknown radial_activation {radial_activation!r}; choose one of "
+                             f"{', '.join(RADIAL_ACTIVATIONS)}")
+        self.n_keypoints = n_keypoints
+        self.backbone = backbone
+        self.n_objects = n_objects
+        self.in_channels = in_channels
+        self.decoder_width = decoder_width
+        self.radial_activation = radial_activation
+
+        c_stem, c1, c2, c3, c4 = _skip_channels(backbone)
+        if decoder_width is None:
+            widths = (c3, c2, c1, 64, INPUT_BLOCK_WIDTH)
+        else:
+            w = decoder_width
+            widths = (8 * w, 4 * w, 2 * w, w, w)
+        self.decoder_widths = widths
+
+        self.encoder = _make_encoder(backbone, in_channels)
+        self.input_block = _conv_bn_relu(in_channels, INPUT_BLOCK_WIDTH)
+        skips = (c3, c2, c1, c_stem, INPUT_BLOCK_WIDTH)
+        blocks, c_prev = [], c4
+        for c_skip, c_out in zip(skips, widths):
+            blocks.append(UpBlock(c_prev, c_skip, c_out))
+            c_prev = c_out
+        self.decoder = nn.ModuleList(blocks)
+        self.group_channels = n_keypoints + 3
+        self.head = nn.Conv2d(c_prev, n_objects * self.group_channels, kernel_size=1)
+        self._init_head()
+        if pretrained is not None:
+            load_pretrained_backbone(self, pretrained)
+
+    def _init_head(self) -> None:
+        nn.init.normal_(self.head.weight, std=0.01)
+        bias = torch.zeros(self.n_objects, self.group_channels)
+        if self.radial_activation == "relu":
+            bias[:, : self.n_keypoints] = RELU_RADIAL_BIAS_DM
+        bias[:, self.n_keypoints:] = 0.5  # NOCS start at the box centre
+        with torch.no_grad():
+            self.head.bias.copy_(bias.reshape(-1))
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """Decoder output before the head: (B, in_channels, H, W) -> (B, decoder_widths[-1], H, W)."""
+        self._check_input(x)
+        e = self.encoder
+        s1 = self.input_block(x)
+        s2 = e.relu(e.bn1(e.conv1(x)))
+        s4 = e.layer1(e.maxpool(s2))
+        s8 = e.layer2(s4)
+        s16 = e.layer3(s8)
+        y = e.layer4(s16)
+        for block, skip in zip(self.decoder, (s16, s8, s4, s2, s1)):
+            y = block(y, skip)
+        return y
+
+    def head_all(self, x: torch.Tensor) -> torch.Tensor:
+        """Raw head output for every object: (B, in_channels, H, W) -> (B, n_objects, N_k + 3, H, W).
+
+        No activation is applied (``forward`` applies it to the selected group).
+        """
+        y = self.head(self.features(x))
+        b, _, h, w = y.shape
+        return y.view(b, self.n_objects, self.group_channels, h, w)
+
+    def forward(self, x: torch.Tensor, obj_index: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """x: (B, in_channels, H, W) -> {"radial": (B, N_k, H, W) dm >= 0, "nocs": (B, 3, H, W)}.
+
+        obj_index: (B,) long in [0, n_objects); required when n_objects > 1, optional otherwise.
+        """
+        y = self.head_all(x)
+        b = y.shape[0]
+        if obj_index is None:
+            if self.n_objects > 1:
+                raise ValueError(f"this network has {self.n_objects} objects: forward needs obj_index (B,)")
+            g = y[:, 0]
+        else:
+            obj_index = torch.as_tensor(obj_index, device=y.device)
+            if obj_index.shape != (b,) or obj_index.dtype not in (torch.int64, torch.int32):
+                raise ValueError(f"obj_index must be an integer tensor of shape ({b},), got "
+                                 f"{tuple(obj_index.shape)} {obj_index.dtype}")
+            if not torch.jit.is_tracing() and b > 0 and (int(obj_index.min()) < 0
+                                                        or int(obj_index.max()) >= self.n_objects):
+                raise ValueError(f"obj_index values must lie in [0, {self.n_objects}), got "
+                                 f"{obj_index.tolist()}")
+            g = y[torch.arange(b, device=y.device), obj_index.long()]
+        radial = g[:, : self.n_keypoints]
+        radial = F.softplus(radial) if self.radial_activation == "softplus" else F.relu(radial)
+        return {"radial": radial, "nocs": g[:, self.n_keypoints:]}
+
+    def _check_input(self, x: torch.Tensor) -> None:
+        if x.ndim != 4 or x.shape[1] != self.in_channels:
+            raise ValueError(f"input must be (B, {self.in_channels}, H, W), got {tuple(x.shape)}")
+        h, w = x.shape[-2:]
+        if h % STRIDE or w % STRIDE or h == 0 or w == 0:
+            raise ValueError(f"input height and width must be positive multiples of {STRIDE}, "
+                             f"got {h}x{w}")
+
+
+def load_pretrained_backbone(model: RadialNet, path: str | Path) -> None:
+    """Load a torchvision ResNet ``state_dict`` file into ``model.encoder``, in place.
+
+    The file holds the ``state_dict`` of a torchvision ResNet of ``model.backbone``'s kind (also
+    accepted: a dict with that under ``"state_dict"``). ``fc.*`` is ignored. conv1's RGB filters
+    (64, 3, 7, 7) are copied into input channels 0-2 and every further channel (depth) gets their
+    mean over the RGB channels. Raises ``PretrainedWeightsError`` naming the file when it is
+    missing, unreadable or its keys or shapes do not fit.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise PretrainedWeightsError(f"{path}: pretrained-weights file not found")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - any failure to unpickle is the file's fault
+        raise PretrainedWeightsError(f"{path}: not a readable torch state_dict ({exc})") from exc
+    if isinstance(state, dict) and isinstance(state.get("state_dict"), dict):
+        state = state["state_dict"]
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise PretrainedWeightsError(f"{path}: expected a state_dict (a dict of name -> tensor)")
+    state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+    w = state.get("conv1.weight")
+    if w is None or w.ndim != 4 or tuple(w.shape[2:]) != (7, 7) or w.shape[:2] != (64, 3):
+        got = None if w is None else tuple(w.shape)
+        raise PretrainedWeightsError(f"{path}: expected 'conv1.weight' of shape (64, 3, 7, 7) as in a "
+                                     f"torchvision {model.backbone}, got {got}")
+    cin = model.in_channels
+    adapted = w.mean(dim=1, keepdim=True).repeat(1, cin, 1, 1)
+    n_rgb = min(3, cin)
+    adapted[:, :n_rgb] = w[:, :n_rgb]
+    state["conv1.weight"] = adapted
+    own = model.encoder.state_dict()
+    missing = sorted(set(own) - set(state))
+    unexpected = sorted(set(state) - set(own))
+    if missing or unexpected:
+        raise PretrainedWeightsError(
+            f"{path}: keys do not fit a torchvision {model.backbone}: {len(missing)} missing "
+            f"(e.g. {missing[:3]}), {len(unexpected)} unexpected (e.g. {unexpected[:3]})")
+    bad = [(k, tuple(v.shape), tuple(own[k].shape)) for k, v in state.items() if v.shape != own[k].shape]
+    if bad:
+        k, got, want = bad[0]
+        raise PretrainedWeightsError(f"{path}: {len(bad)} tensors have the wrong shape for a torchvision "
+                                     f"{model.backbone}, e.g. {k!r}: {got}, expected {want}")
+    model.encoder.load_state_dict(state, strict=True)
+
+
+def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
+    """Number of parameters (elements) of ``model``; BatchNorm running statistics are not counted."""
+    return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
+
+
+_CONFIG_KEYS = ("n_keypoints", "backbone", "n_objects", "in_channels", "decoder_width", "radial_activation")
+
+
+def network_config(model: RadialNet) -> dict[str, Any]:
+    """The constructor arguments that rebuild ``model``'s architecture (JSON-serialisable).
+
+    ``pretrained`` is not stored: a checkpoint carries the weights themselves.
+    """
+    return {k: getattr(model, k) for k in _CONFIG_KEYS}
+
+
+def build_network(config: dict[str, Any]) -> RadialNet:
+    """A ``RadialNet`` from a config dict (keys as ``network_config``; ``n_keypoints`` required,
+    ``pretrained`` optional). Unknown keys raise ``ValueError``."""
+    allowed = set(_CONFIG_KEYS) | {"pretrained"}
+    unknown = sorted(set(config) - allowed)
+    if unknown:
+        raise ValueError(f"unknown network config keys {unknown}; allowed: {sorted(allowed)}")
+    if "n_keypoints" not in config:
+        raise ValueError("network config needs 'n_keypoints'")
+    return RadialNet(**config)

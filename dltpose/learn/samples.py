@@ -1,0 +1,423 @@
+"""Training samples: one RGB-D crop per visible object instance of a BOP split, with dense targets.
+
+Reads only the data contract: the BOP layout (``DIR/DATASET/SPLIT/SCENE_ID/{rgb, depth,
+scene_gt.json, scene_gt_info.json, scene_camera.json}``, ``DIR/DATASET/models/models_info.json``,
+``DIR/DATASET/keypoints/obj_OBJID.json``) and the per-frame ground-truth EXR
+``SCENE/gt/IMID.exr`` (:mod:`dltpose.bop.gt_exr`).
+
+Per instance with ``visib_fract >= min_visib`` (and at least one visible pixel), a sample is the
+S x S nearest-neighbour crop (:mod:`dltpose.learn.crop`) of the square box around its visible mask:
+
+* input side (augmentable, :mod:`dltpose.learn.augment`): RGB from ``rgb/IMID.png`` and sensor-like
+  depth from ``depth/IMID.png`` (quantised, mm), segmented by the object's visible mask (the
+  EXR ``instance`` channel == gt_id + 1, which is what ``mask_visib/IMID_GTID.png`` holds);
+* targets (never augmented): from the EXR, on ``target_mask`` = GT visible mask AND EXR depth
+  > 0. ``radial`` in DECIMETRES (mm / 100). For objects whose models_info lists symmetries the
+  radial channels are put in the symmetry-aware order ``perm = symmetric_order(keypoints, pairs,
+  R_gt, t_gt)`` (within each symmetric pair the keypoint nearer the camera first), so the network
+  learns that canonical order; at inference the predicted channel c is matched to keypoint c of
+  the stored keypoint file and the DLT recovers a pose equivalent under the symmetry. Other
+  objects (or symmetric ones whose keypoints have no pairs) keep the stored order.
+* objects with a **continuous** symmetry (models_info ``symmetries_continuous``): radial and NOCS
+  targets come from the canonical pose of :mod:`dltpose.geometry.canonical_pose` (the recorded pose turned
+  about the axis so that the camera lies in a fixed half-plane of the model frame), recomputed from
+  the EXR depth, in the stored channel order. The recorded pose's maps depend on a rotation that
+  no image shows; the canonical pose's are a function of the view.
+
+Radial targets come from the EXR's ``radial.*`` channels when the dataset's keypoints are the
+ones the EXR was written with (``DIR/DATASET/keypoints/obj_*.json``); with another
+``keypoints_dir`` they are recomputed exactly from the EXR depth + instance + K + pose
+(:mod:`dltpose.geometry.dense_maps`), so keypoints can change without re-rendering.
+
+Reproducibility: augmentation uses ``np.random.default_rng([seed, epoch, index])``, independent
+of DataLoader workers and order; call :meth:`InstanceDataset.set_epoch` before each epoch (with
+``persistent_workers=False``, the default, so that workers see the new epoch). Decoding a frame
+(the EXR mostly) is the slow part: a small per-process LRU keeps the last ``cache_frames`` frames,
+and :class:`ImageGroupedSampler` yields indices grouped by image so that consecutive samples hit it.
+"""
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Sequence
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Sampler
+
+from dltpose.geometry import dense_maps as gtmaps
+from dltpose.learn.augment import AugmentConfig, Augmenter
+from dltpose.bop import layout
+from dltpose.bop.camera import load_scene_camera
+from dltpose.bop.gt_exr import GtFrame, read_gt_exr
+from dltpose.bop.images import read_depth, read_rgb
+from dltpose.bop.models_info import ModelInfo, load_models_info
+from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
+from dltpose.geometry.canonical_pose import target_pose
+from dltpose.learn.crop import CropInfo, apply_crop, backproject_crop, crop_box, crop_indices, normalise_input
+from dltpose.errors import BopFormatError, DatasetNotFoundError, DltposeError
+from dltpose.geometry.keypoints import load_keypoints, symmetric_order
+
+RADIAL_UNIT_MM = 100.0      # radial targets are mm / 100 = decimetres
+
+
+# --- objects --------------------------------------------------------------------------------------
+
+@dataclass
+class ObjectSpec:
+    """One object: ``keypoints`` (N_k, 3) mm in the object frame, ``pairs`` (symmetric keypoint
+    index pairs of the KeypointSet), ``symmetric`` (models_info lists symmetries), ``info``."""
+    obj_id: int
+    keypoints: np.ndarray
+    pairs: list[tuple[int, int]]
+    symmetric: bool
+    info: ModelInfo
+
+    @property
+    def continuous(self) -> bool:
+        """True when models_info lists a continuous symmetry (targets use the canonical pose)."""
+        return bool(self.info.symmetries_continuous)
+
+    def target_pose(self, R: np.ndarray, t_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The pose the dense targets are computed with
+        (:func:`dltpose.geometry.canonical_pose.target_pose`). Model -> camera, mm."""
+        return target_pose(self.info, R, t_mm)
+
+    def channel_order(self, R: np.ndarray, t_mm: np.ndarray) -> np.ndarray:
+        """(N_k,) permutation of the radial channels for the target pose (R, t_mm):
+        symmetric_order for symmetric objects with keypoint pairs, else the identity. Objects with
+        a continuous symmetry keep the identity: their canonical pose already fixes the targets,
+        and swapping one pair alone would mirror the DLT's points."""
+        if self.symmetric and self.pairs and not self.continuous:
+            return symmetric_order(self.keypoints, self.pairs, R, t_mm)
+        return np.arange(len(self.keypoints))
+
+
+def load_object_specs(dataset_dir: str | Path, obj_ids: Sequence[int] | None = None,
+                      keypoints_dir: str | Path | None = None) -> dict[int, ObjectSpec]:
+    """``{obj_id: ObjectSpec}`` (sorted) for ``obj_ids`` (None: every object of
+    ``dataset_dir/models/models_info.json``), keypoints from ``keypoints_dir/obj_OBJID.json``
+    (default ``dataset_dir/keypoints``). A missing object or keypoint file raises BopFormatError."""
+    dataset_dir = Path(dataset_dir)
+    info_path = dataset_dir / "models" / "models_info.json"
+    infos = load_models_info(info_path)
+    kdir = Path(keypoints_dir) if keypoints_dir is not None else layout.keypoints_dir(dataset_dir)
+    ids = sorted(infos) if obj_ids is None else sorted({int(i) for i in obj_ids})
+    out = {}
+    for obj_id in ids:
+        if obj_id not in infos:
+            raise BopFormatError(info_path, f"object {obj_id}", f"missing (objects listed: {sorted(infos)})")
+        ks = load_keypoints(layout.keypoints_path(kdir, obj_id))
+        out[obj_id] = ObjectSpec(obj_id, ks.keypoints, list(ks.pairs), infos[obj_id].is_symmetric, infos[obj_id])
+    return out
+
+
+# --- index ----------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class InstanceRef:
+    """One object instance of an image: GT id = its position in the image's scene_gt list."""
+    scene_id: int
+    im_id: int
+    gt_id: int
+    obj_id: int
+    visib_fract: float
+
+
+@dataclass
+class _SplitIndex:
+    refs: list[InstanceRef]
+    R: np.ndarray                         # (N, 3, 3) model -> camera
+    t_mm: np.ndarray                      # (N, 3) mm
+    cameras: dict[tuple[int, int], tuple[np.ndarray, float]]   # (scene, im) -> (K (3, 3) px, depth_scale)
+
+
+def complete_scenes(split_dir: Path, scene_ids: Sequence[int] | None = None) -> list[int]:
+    """Scene ids of ``split_dir`` whose folder holds scene_gt_info.json (the generator writes it
+    last but for the marker; BOP datasets always have it), sorted. A missing split, a split without
+    complete scenes or a requested scene that is missing raises DatasetNotFoundError."""
+    if not split_dir.is_dir():
+        raise DatasetNotFoundError(f"{split_dir}: split folder not found (expected "
+                                   f"DIR/DATASET/SPLIT/SCENE_ID/ with scene_gt.json, rgb/, depth/, gt/)")
+    done = [s for s in layout.scene_ids(split_dir)
+            if layout.scene_gt_info_path(layout.scene_dir(split_dir, s)).is_file()]
+    if scene_ids is not None:
+        want = sorted({int(s) for s in scene_ids})
+        missing = [s for s in want if s not in done]
+        if missing:
+            raise DatasetNotFoundError(f"{split_dir}: scene(s) {missing} not found or incomplete "
+                                       f"(no scene_gt_info.json); complete scenes: {done}")
+        done = want
+    if not done:
+        raise DatasetNotFoundError(f"{split_dir}: no complete scene folders (six-digit SCENE_ID/ with "
+                                   f"scene_gt_info.json)")
+    return done
+
+
+def _scan_split(dataset_dir: Path, split: str, obj_ids: Sequence[int] | None, min_visib: float,
+                scene_ids: Sequence[int] | None) -> _SplitIndex:
+    split_dir = Path(dataset_dir) / split
+    keep = None if obj_ids is None else {int(i) for i in obj_ids}
+    refs, Rs, ts, cams = [], [], [], {}
+    for sid in complete_scenes(split_dir, scene_ids):
+        sdir = layout.scene_dir(split_dir, sid)
+        gt_path, info_path = layout.scene_gt_path(sdir), layout.scene_gt_info_path(sdir)
+        cam_path = layout.scene_camera_path(sdir)
+        poses, infos, cameras = load_scene_gt(gt_path), load_scene_gt_info(info_path), load_scene_camera(cam_path)
+        for im_id, plist in poses.items():
+            ilist = infos.get(im_id)
+            if ilist is None or len(ilist) != len(plist):
+                got = "missing" if ilist is None else f"{len(ilist)} entries"
+                raise BopFormatError(info_path, f"image {im_id}", f"{got}, but scene_gt.json lists {len(plist)} instances")
+            if im_id not in cameras:
+                raise BopFormatError(cam_path, f"image {im_id}", "missing (it is listed in scene_gt.json)")
+            used = False
+            for gt_id, (p, inf) in enumerate(zip(plist, ilist)):
+                if (keep is not None and p.obj_id not in keep) or inf.px_count_visib <= 0 \
+                        or inf.visib_fract < min_visib:
+                    continue
+                refs.append(InstanceRef(sid, im_id, gt_id, p.obj_id, float(inf.visib_fract)))
+                Rs.append(p.R)
+                ts.append(p.t_mm)
+                used = True
+            if used:
+                cams[(sid, im_id)] = (np.asarray(cameras[im_id].K, dtype=np.float64), float(cameras[im_id].depth_scale))
+    R = np.asarray(Rs, dtype=np.float64).reshape(-1, 3, 3)
+    t = np.asarray(ts, dtype=np.float64).reshape(-1, 3)
+    return _SplitIndex(refs, R, t, cams)
+
+
+def index_instances(dataset_dir: str | Path, split: str, obj_ids: Sequence[int] | None = None,
+                    min_visib: float = 0.1, scene_ids: Sequence[int] | None = None) -> list[InstanceRef]:
+    """The instances of ``dataset_dir/split`` with ``visib_fract >= min_visib`` and at least one
+    visible pixel, of objects ``obj_ids`` (None: all), in complete scenes (``scene_ids``: only
+    those), ordered by (scene, image, GT id)."""
+    return _scan_split(Path(dataset_dir), split, obj_ids, min_visib, scene_ids).refs
+
+
+# --- frames ---------------------------------------------------------------------------------------
+
+@dataclass
+class Frame:
+    """One decoded image: ``rgb`` (H, W, 3) uint8, ``depth_mm`` (H, W) float32 from the depth PNG
+    (sensor-like input), ``gt`` the EXR (exact depth, instance, radial mm, NOCS)."""
+    rgb: np.ndarray
+    depth_mm: np.ndarray
+    gt: GtFrame
+
+
+def load_frame(scene: Path, im_id: int, depth_scale: float) -> Frame:
+    """Read rgb/IMID.png, depth/IMID.png and gt/IMID.exr of a scene folder; sizes must agree."""
+    rgb = read_rgb(layout.rgb_path(scene, im_id))
+    depth_file = layout.depth_path(scene, im_id)
+    depth = read_depth(depth_file, depth_scale)
+    exr_file = layout.gt_exr_path(scene, im_id)
+    g = read_gt_exr(exr_file)
+    if depth.shape != rgb.shape[:2]:
+        raise BopFormatError(depth_file, None, f"size {depth.shape} differs from the RGB image's {rgb.shape[:2]}")
+    if g.depth_mm.shape != rgb.shape[:2]:
+        raise BopFormatError(exr_file, "channel 'depth'",
+                             f"size {g.depth_mm.shape} differs from the RGB image's {rgb.shape[:2]}")
+    return Frame(rgb, depth, g)
+
+
+# --- dataset --------------------------------------------------------------------------------------
+
+class InstanceDataset(Dataset):
+    """Per-instance RGB-D crops with dense targets (see the module docstring).
+
+    ``__getitem__(i)`` returns a dict of tensors (S = crop_size, N_k keypoints per object):
+
+    ``input`` (4, S, S) float32: segmented R, G, B in [0, 1] and normalised depth
+    (:func:`dltpose.learn.crop.normalise_input`); ``mask`` (1, S, S) float32: the input mask
+    (augmented); ``depth_mm`` (1, S, S) float32: the input depth crop in mm (augmented, not
+    masked); ``target_mask`` (1, S, S) float32: GT visible mask AND EXR depth > 0, where losses
+    apply; ``radial`` (N_k, S, S) float32 dm, in the symmetry-aware channel order, 0 off
+    target_mask; ``nocs`` (3, S, S) float32, 0 off target_mask; ``perm`` (N_k,) int64: the
+    channel order applied (``radial[c]`` is keypoint ``perm[c]``); ``obj_id``, ``obj_index``
+    (position in ``obj_ids``), ``index``, ``scene_id``, ``im_id``, ``gt_id`` int64 scalars;
+    ``K`` (3, 3) and ``K_crop`` (3, 3) float32 px; ``src_rows``, ``src_cols`` (S,) int64 (-1
+    outside the image); ``R_gt`` (3, 3) and ``t_gt_mm`` (3,) float32 (model -> camera, mm);
+    ``R_target``, ``t_target_mm``: the pose the targets were computed with (the canonical one for
+    continuous symmetries, else the GT pose).
+
+    All shapes are fixed, so torch's default collate batches them.
+    """
+
+    def __init__(self, dataset_dir: str | Path, split: str, obj_ids: Sequence[int] | None = None, *,
+                 crop_size: int = 128, pad: float = 1.2, min_visib: float = 0.1,
+                 augment: AugmentConfig | dict | None = None, seed: int = 0,
+                 keypoints_dir: str | Path | None = None, scene_ids: Sequence[int] | None = None,
+                 cache_frames: int = 4):
+        self.dataset_dir = Path(dataset_dir)
+        self.split = split
+        self.split_dir = self.dataset_dir / split
+        if int(seed) < 0:
+            raise DltposeError(f"seed must be >= 0, got {seed}")
+        self.crop_size, self.pad, self.seed, self.epoch = int(crop_size), float(pad), int(seed), 0
+        self.specs = load_object_specs(self.dataset_dir, obj_ids, keypoints_dir)
+        self.obj_ids = sorted(self.specs)
+        nk = {len(s.keypoints) for s in self.specs.values()}
+        if len(nk) != 1:
+            raise DltposeError(f"every object needs the same number of keypoints for batching, got "
+                               f"{ {o: len(s.keypoints) for o, s in self.specs.items()} }")
+        self.num_keypoints = nk.pop()
+        self._from_exr = {o: self._same_as_rendered(s) for o, s in self.specs.items()}
+        idx = _scan_split(self.dataset_dir, split, self.obj_ids, float(min_visib), scene_ids)
+        if not idx.refs:
+            raise DltposeError(f"{self.split_dir}: no instances of objects {self.obj_ids} with visib_fract >= {min_visib}")
+        self.refs, self._R, self._t, self._cameras = idx.refs, idx.R, idx.t_mm, idx.cameras
+        self.augmenter = None if augment is None else Augmenter(augment)
+        self.cache_frames = int(cache_frames)
+        self._cache: OrderedDict[tuple[int, int], Frame] = OrderedDict()
+        self.cache_stats = {"hits": 0, "misses": 0}
+
+    def _same_as_rendered(self, spec: ObjectSpec) -> bool:
+        """True when ``spec``'s keypoints are those of DIR/DATASET/keypoints (what the EXR holds)."""
+        path = layout.keypoints_path(layout.keypoints_dir(self.dataset_dir), spec.obj_id)
+        if not path.is_file():
+            return False
+        k = load_keypoints(path).keypoints
+        return k.shape == spec.keypoints.shape and bool(np.allclose(k, spec.keypoints, rtol=0, atol=1e-6))
+
+    def __len__(self) -> int:
+        return len(self.refs)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the augmentation stream of ``epoch`` (see the module docstring)."""
+        self.epoch = int(epoch)
+
+    def image_groups(self) -> list[list[int]]:
+        """Dataset indices grouped by image (scene, im_id), in index order."""
+        groups: dict[tuple[int, int], list[int]] = {}
+        for i, r in enumerate(self.refs):
+            groups.setdefault((r.scene_id, r.im_id), []).append(i)
+        return list(groups.values())
+
+    def frame(self, scene_id: int, im_id: int) -> Frame:
+        """The decoded frame, from the LRU cache when present."""
+        key = (scene_id, im_id)
+        f = self._cache.get(key)
+        if f is not None:
+            self._cache.move_to_end(key)
+            self.cache_stats["hits"] += 1
+            return f
+        self.cache_stats["misses"] += 1
+        f = load_frame(layout.scene_dir(self.split_dir, scene_id), im_id, self._cameras[key][1])
+        if self.cache_frames > 0:
+            self._cache[key] = f
+            while len(self._cache) > self.cache_frames:
+                self._cache.popitem(last=False)
+        return f
+
+    def _targets_mm(self, f: Frame, ref: InstanceRef, info: CropInfo, tmask: np.ndarray, K: np.ndarray,
+                    R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(S, S, N_k) float32 radial map mm in the stored keypoint order and (S, S, 3) NOCS, both
+        0 off ``tmask``, for the target pose (R, t mm). Read from the EXR when it holds exactly
+        these (the recorded pose and the rendered keypoints), else recomputed from its depth."""
+        spec = self.specs[ref.obj_id]
+        S = info.size
+        if self._from_exr[ref.obj_id] and not spec.continuous:
+            if f.gt.radial_mm.shape[2] != len(spec.keypoints):
+                exr = layout.gt_exr_path(layout.scene_dir(self.split_dir, ref.scene_id), ref.im_id)
+                raise BopFormatError(exr, "channels 'radial.*'", f"{f.gt.radial_mm.shape[2]} channels, but "
+                                     f"object {ref.obj_id} has {len(spec.keypoints)} keypoints")
+            return (apply_crop(f.gt.radial_mm, info) * tmask[..., None],
+                    apply_crop(f.gt.nocs, info) * tmask[..., None])
+        radial = np.zeros((S, S, len(spec.keypoints)), dtype=np.float32)
+        nocs = np.zeros((S, S, 3), dtype=np.float32)
+        pts = gtmaps.camera_to_object(backproject_crop(apply_crop(f.gt.depth_mm, info), info, K)[tmask], R, t)
+        radial[tmask] = gtmaps.radial_distances(pts, spec.keypoints)
+        nocs[tmask] = gtmaps.nocs(pts, spec.info)
+        return radial, nocs
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        ref = self.refs[index]
+        f = self.frame(ref.scene_id, ref.im_id)
+        K = self._cameras[(ref.scene_id, ref.im_id)][0]
+        R, t = self._R[index], self._t[index]
+        H, W = f.rgb.shape[:2]
+        visib = f.gt.instance == ref.gt_id + 1
+        if not visib.any():
+            exr = layout.gt_exr_path(layout.scene_dir(self.split_dir, ref.scene_id), ref.im_id)
+            raise BopFormatError(exr, "channel 'instance'", f"no pixel of instance {ref.gt_id} (value "
+                                 f"{ref.gt_id + 1}), but scene_gt_info.json gives it visib_fract {ref.visib_fract}")
+        box = crop_box(visib, self.pad)
+        rng = None
+        if self.augmenter is not None:
+            rng = np.random.default_rng([self.seed, self.epoch, int(index)])
+            box = self.augmenter.box(box, rng)
+        info = crop_indices(box, self.crop_size, H, W, K)
+
+        rgb = apply_crop(f.rgb, info).astype(np.float32) / np.float32(255.0)
+        depth = apply_crop(f.depth_mm, info)
+        in_mask = apply_crop(visib, info, fill=False)
+        tmask = in_mask & (apply_crop(f.gt.depth_mm, info) > 0)
+        if rng is not None:
+            rgb, depth, in_mask = self.augmenter(rgb, depth, in_mask, rng)
+
+        spec = self.specs[ref.obj_id]
+        R_t, t_t = spec.target_pose(R, t)
+        perm = spec.channel_order(R_t, t_t)
+        radial, nocs = self._targets_mm(f, ref, info, tmask, K, R_t, t_t)
+        radial = radial[..., perm]
+
+        def chw(a: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(np.moveaxis(a, -1, 0), dtype=np.float32))
+
+        def i64(v) -> torch.Tensor:
+            return torch.tensor(int(v), dtype=torch.int64)
+
+        return {
+            "input": torch.from_numpy(normalise_input(rgb, depth, in_mask)),
+            "mask": torch.from_numpy(in_mask[None].astype(np.float32)),
+            "depth_mm": torch.from_numpy(np.asarray(depth, dtype=np.float32)[None].copy()),
+            "target_mask": torch.from_numpy(tmask[None].astype(np.float32)),
+            "radial": chw(radial / np.float32(RADIAL_UNIT_MM)),
+            "nocs": chw(nocs),
+            "perm": torch.from_numpy(perm.astype(np.int64)),
+            "obj_id": i64(ref.obj_id), "obj_index": i64(self.obj_ids.index(ref.obj_id)), "index": i64(index),
+            "scene_id": i64(ref.scene_id), "im_id": i64(ref.im_id), "gt_id": i64(ref.gt_id),
+            "K": torch.from_numpy(K.astype(np.float32)),
+            "K_crop": torch.from_numpy(info.K_crop.astype(np.float32)),
+            "src_rows": torch.from_numpy(info.src_rows.copy()), "src_cols": torch.from_numpy(info.src_cols.copy()),
+            "R_gt": torch.from_numpy(R.astype(np.float32)), "t_gt_mm": torch.from_numpy(t.astype(np.float32)),
+            "R_target": torch.from_numpy(R_t.astype(np.float32)),
+            "t_target_mm": torch.from_numpy(t_t.astype(np.float32)),
+        }
+
+
+class ImageGroupedSampler(Sampler[int]):
+    """Every index of an :class:`InstanceDataset` once per epoch, a few images at a time: the
+    images in a seeded random order (``default_rng([seed, epoch])``) are taken ``images_per_group``
+    at a time and, with ``shuffle``, the instances of each group are shuffled together, so that a
+    batch mixes instances of several images while every frame is still decoded once per epoch (the
+    dataset's ``cache_frames`` must hold a group: with fewer, frames are decoded again). One image
+    per group gives batches of one image's instances, whose shared lighting, scene and pose
+    statistics make a poor gradient (and BatchNorm) sample. Call :meth:`set_epoch` each epoch (as
+    with DistributedSampler). Without ``shuffle``: index order."""
+
+    def __init__(self, dataset: InstanceDataset, shuffle: bool = True, seed: int = 0, images_per_group: int = 1):
+        if int(images_per_group) < 1:
+            raise DltposeError(f"images_per_group must be >= 1, got {images_per_group}")
+        self.groups = dataset.image_groups()
+        self.shuffle, self.seed, self.epoch = bool(shuffle), int(seed), 0
+        self.images_per_group = int(images_per_group)
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return sum(len(g) for g in self.groups)
+
+    def __iter__(self) -> Iterator[int]:
+        if not self.shuffle:
+            return iter([i for g in self.groups for i in g])
+        rng = np.random.default_rng([self.seed, self.epoch])
+        images = rng.permutation(len(self.groups))
+        out = []
+        for k in range(0, len(images), self.images_per_group):
+            pool = [i for gi in images[k:k + self.images_per_group] for i in self.groups[gi]]
+            out.extend(int(i) for i in rng.permutation(pool))
+        return iter(out)

@@ -1,0 +1,99 @@
+"""Train DLTPose's radial-map network on generated data.
+
+    python -m dltpose.train --data DIR --dataset icbin [--split train_pbr] [--obj-ids 1,2 | --per-dataset]
+        [--backbone resnet18] [--decoder-width W] [--min-visib 0.1] [--mix-images 8] [--epochs E] [--batch-size B] [--crop-size 128] [--lr 1e-3]
+        [--val-fraction 0.1] [--workers K] [--seed S] [--max-steps N] [--pretrained FILE.pth]
+        [--pseudo-symmetries auto|none|FILE.json] [--device auto|cpu|cuda[:N]] [--out RUN] [--resume]
+
+DIR is the folder given to ``datagen.render --out``: it holds ``DIR/DATASET/SPLIT/...`` (BOP
+layout + ``gt/IMID.exr``) with ``DIR/DATASET/{models,keypoints}``. One model per object by
+default (``RUN/models/obj_OBJID/``), or one for the whole dataset with ``--per-dataset``
+(``RUN/models/all/``). Each model folder holds ``last.pt`` (every epoch), ``best.pt`` (lowest
+validation loss), ``model.json`` (what inference needs: network config, objects, keypoints in mm)
+and ``tb/`` (TensorBoard: losses, learning rate, radial maps and the surface error of the points
+the DLT makes from them).
+
+Training (paper Sec. 4): Adam at ``--lr``, ReduceLROnPlateau (factor 0.1) on the validation loss;
+loss λ1 L_R + λ2 L_C + λ3 L_P with (0.6, 0.2, 0.2) for asymmetric and pseudo-symmetric objects and
+(1, 0, 0) for symmetric ones (``--weights`` and ``--symmetric-weights`` override). Validation:
+the last ``--val-fraction`` of the scenes (at least one; with a single scene, that scene). The
+epoch's sample order, the augmentation of each sample and torch's random state are all derived
+from (seed, epoch), so ``--resume`` from ``last.pt`` gives the same weights as an uninterrupted
+run. Multi-GPU / multi-node: launch with ``torchrun --nproc-per-node N -m dltpose.train ...``
+(DistributedDataParallel; NCCL on GPUs, gloo on CPUs); rank 0 writes checkpoints and logs.
+
+This module is the command line; the loop is :mod:`dltpose.train.loop`.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from typing import Sequence
+
+from dltpose.cli import add_device_argument
+from dltpose.train.loop import TrainConfig, train
+
+
+def _ids(s: str) -> list[int]:
+    try:
+        return sorted({int(x) for x in s.split(",") if x.strip()})
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated object ids, got {s!r}") from None
+
+
+def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
+    ap = argparse.ArgumentParser(prog="python -m dltpose.train", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", required=True, help="the folder given to datagen.render --out (holds DATASET/SPLIT)")
+    ap.add_argument("--dataset", default="icbin")
+    ap.add_argument("--split", default="train_pbr")
+    g = ap.add_mutually_exclusive_group()
+    g.add_argument("--obj-ids", type=_ids, help="objects to train (default: all of models_info)")
+    g.add_argument("--per-dataset", action="store_true", help="one network for all objects instead of one each")
+    ap.add_argument("--backbone", default="resnet18", choices=("resnet18", "resnet34", "resnet50", "resnet101", "resnet152"))
+    ap.add_argument("--decoder-width", type=int, help="decoder width w: stages of 8w, 4w, 2w, w, w channels "
+                    "(default: the encoder's skip widths; 16 is a fast CPU setting)")
+    ap.add_argument("--min-visib", type=float, default=0.1, help="train on instances at least this visible")
+    ap.add_argument("--mix-images", type=int, default=8, help="batches mix the instances of this many images at a "
+                    "time, each frame still decoded once per epoch (1: one image's instances per batch)")
+    ap.add_argument("--epochs", type=int, default=10)
+    ap.add_argument("--batch-size", type=int, default=8)
+    ap.add_argument("--crop-size", type=int, default=128, help="network input side, px (multiple of 32)")
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--patience", type=int, default=3, help="ReduceLROnPlateau patience, epochs")
+    ap.add_argument("--val-fraction", type=float, default=0.1, help="fraction of scenes held out for validation")
+    ap.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--max-steps", type=int, help="at most this many steps per epoch")
+    ap.add_argument("--pretrained", help="local torchvision ResNet state_dict (.pth) for the encoder")
+    ap.add_argument("--pseudo-symmetries", default="none", help="none (default), auto, or a JSON file (see docs)")
+    ap.add_argument("--weights", type=float, nargs=3, default=[0.6, 0.2, 0.2], metavar=("L1", "L2", "L3"))
+    ap.add_argument("--symmetric-weights", type=float, nargs=3, default=[1.0, 0.0, 0.0], metavar=("L1", "L2", "L3"))
+    ap.add_argument("--no-augment", action="store_true")
+    add_device_argument(ap)
+    ap.add_argument("--out", default="runs/dltpose", help="run folder (default runs/dltpose)")
+    ap.add_argument("--resume", action="store_true", help="continue from each model's last.pt")
+    a = ap.parse_args(argv)
+    if a.epochs < 1 or a.batch_size < 1 or a.crop_size % 32 or a.crop_size < 32 or a.mix_images < 1:
+        ap.error("--epochs, --batch-size and --mix-images must be >= 1 and --crop-size a positive multiple of 32")
+    if not 0.0 <= a.val_fraction < 1.0:
+        ap.error(f"--val-fraction must be in [0, 1), got {a.val_fraction}")
+    cfg = TrainConfig(data=a.data, dataset=a.dataset, split=a.split, obj_ids=a.obj_ids, per_dataset=a.per_dataset,
+                      backbone=a.backbone, decoder_width=a.decoder_width, min_visib=a.min_visib, mix_images=a.mix_images, epochs=a.epochs, batch_size=a.batch_size, crop_size=a.crop_size, lr=a.lr,
+                      patience=a.patience, val_fraction=a.val_fraction, workers=a.workers, seed=a.seed,
+                      max_steps=a.max_steps, pretrained=a.pretrained, pseudo_symmetries=a.pseudo_symmetries,
+                      weights=list(a.weights), symmetric_weights=list(a.symmetric_weights), augment=not a.no_augment,
+                      device=a.device, out=a.out)
+    return cfg, a.resume
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    cfg, resume = parse_args(argv)
+    t0 = time.perf_counter()
+    res = train(cfg, resume)
+    if int(os.environ.get("RANK", "0")) == 0:
+        for r in res:
+            print(f"trained {r['name']} (objects {r['obj_ids']}): best validation loss {r['best_val']:.4f}; "
+                  f"checkpoints in {r['dir']}")
+        print(f"done in {time.perf_counter() - t0:.1f} s")
+    return 0

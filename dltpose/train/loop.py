@@ -1,0 +1,291 @@
+"""The training loop of the radial-map network(s): one network per object or one for the
+dataset, Adam with ReduceLROnPlateau on the validation loss, checkpoints and the model card after
+every epoch, TensorBoard logs, exact resume (the sample order, augmentation and torch's random
+state derive from (seed, epoch)). The command is :mod:`dltpose.train.command`."""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from dltpose import runs
+from dltpose.cli import note
+from dltpose.errors import DatasetNotFoundError, DltposeError
+from dltpose.learn.augment import AugmentConfig
+from dltpose.learn.checkpoint import check_finite, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from dltpose.learn.losses import LossWeights, nocs_affines_from_rotations, stack_affines, total_loss
+from dltpose.learn.model_card import KIND, ModelCard, ObjectCard
+from dltpose.learn.network import build_network, count_parameters, network_config
+from dltpose.learn.samples import ImageGroupedSampler, InstanceDataset, complete_scenes, load_object_specs
+from dltpose.learn.splits import split_scene_ids
+from dltpose.pose.dlt import solve_dlt
+from dltpose.train.distributed import Dist, RankSlice, init_distributed
+from dltpose.train.pseudo_symmetries import pseudo_symmetry_transforms
+
+
+@dataclass
+class TrainConfig:
+    data: str
+    dataset: str = "icbin"
+    split: str = "train_pbr"
+    obj_ids: list[int] | None = None
+    per_dataset: bool = False
+    backbone: str = "resnet18"
+    decoder_width: int | None = None          # None: the encoder's skip widths (see dltpose.learn.network)
+    epochs: int = 10
+    batch_size: int = 8
+    crop_size: int = 128
+    lr: float = 1e-3
+    patience: int = 3
+    val_fraction: float = 0.1
+    workers: int = 0
+    seed: int = 0
+    max_steps: int | None = None              # per epoch (quick runs and tests)
+    pretrained: str | None = None
+    pseudo_symmetries: str = "none"
+    weights: list[float] = field(default_factory=lambda: [0.6, 0.2, 0.2])
+    symmetric_weights: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0])
+    n_bins: int = 10
+    augment: bool = True
+    min_visib: float = 0.1
+    mix_images: int = 8                       # a batch mixes the instances of this many images
+    device: str = "auto"
+    out: str = "runs/dltpose"
+
+
+def split_scenes(split_dir: Path, val_fraction: float) -> tuple[list[int], list[int]]:
+    """(train, validation) ids of the complete scenes by :func:`dltpose.learn.splits.split_scene_ids`;
+    a single scene (or ``val_fraction`` 0) validates on the training scenes themselves."""
+    ids = complete_scenes(split_dir)
+    if not ids:
+        raise DatasetNotFoundError(f"{split_dir}: no complete scenes (render some with python -m datagen.render)")
+    train_ids, val_ids = split_scene_ids(ids, val_fraction)
+    return train_ids, val_ids or train_ids
+
+
+def _epoch_seed(seed: int, epoch: int) -> int:
+    return int(np.random.SeedSequence([seed, epoch, 7]).generate_state(1)[0])
+
+
+# --- one model ----------------------------------------------------------------------------------
+
+def _tables(specs: dict, obj_ids: list[int], cfg: TrainConfig, pseudo: dict[int, np.ndarray]):
+    """Per object index: loss weights (n, 3) and NOCS affines (n, T, 3, 4) of L_P."""
+    w = torch.stack([LossWeights.for_object(specs[o].symmetric, cfg.weights, cfg.symmetric_weights).as_tensor()
+                     for o in obj_ids])
+    aff = []
+    for o in obj_ids:
+        Ts = pseudo.get(o, np.zeros((0, 4, 4)))
+        aff.append(nocs_affines_from_rotations(Ts, specs[o].info.min_mm, specs[o].info.size_mm))
+    return w, stack_affines(aff)
+
+
+def _forward(model, batch, device, n_objects: int):
+    x = batch["input"].to(device, non_blocking=True)
+    idx = batch["obj_index"].to(device) if n_objects > 1 else None
+    return model(x, idx)
+
+
+def _loss(model, batch, device, n_objects, weights, affines, n_bins):
+    pred = _forward(model, batch, device, n_objects)
+    oi = batch["obj_index"]
+    tgt = {k: batch[k].to(device, non_blocking=True) for k in ("radial", "nocs", "target_mask")}
+    loss, parts = total_loss(pred, tgt, weights[oi].to(device), affines[oi].to(device), n_bins=n_bins)
+    return loss, parts, pred
+
+
+def surface_error_image(pred_dm: torch.Tensor, target_dm: torch.Tensor, mask: torch.Tensor,
+                        keypoints_mm: np.ndarray) -> np.ndarray:
+    """(S, S) float32: distance (mm) between the DLT points of the predicted and of the target
+    radial maps of one sample (pred/target (N_k, S, S) dm, mask (1, S, S)); 0 off the mask."""
+    m = mask[0].detach().cpu().numpy() > 0.5
+    out = np.zeros(m.shape, dtype=np.float32)
+    if m.sum() == 0:
+        return out
+    p = pred_dm.detach().cpu().numpy()[:, m].T.astype(np.float64) * 100.0
+    t = target_dm.detach().cpu().numpy()[:, m].T.astype(np.float64) * 100.0
+    out[m] = np.linalg.norm(solve_dlt(p, keypoints_mm) - solve_dlt(t, keypoints_mm), axis=1)
+    return out
+
+
+def _validate(model, loader, device, n_objects, weights, affines, n_bins, dist: Dist) -> float:
+    model.eval()
+    total, count = 0.0, 0
+    with torch.no_grad():
+        for batch in loader:
+            loss, _, _ = _loss(model, batch, device, n_objects, weights, affines, n_bins)
+            b = int(batch["input"].shape[0])
+            total += float(loss) * b
+            count += b
+    if dist.world > 1:
+        import torch.distributed as td
+        t = torch.tensor([total, count], dtype=torch.float64, device=device)
+        td.all_reduce(t)
+        total, count = float(t[0]), int(t[1])
+    return total / max(count, 1)
+
+
+def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, device: torch.device,
+                resume: bool) -> dict:
+    """Train one network for ``obj_ids`` into ``cfg.out/models/name``; returns a summary."""
+    dataset_dir = Path(cfg.data) / cfg.dataset
+    out = runs.model_dir(cfg.out, name)
+    train_scenes, val_scenes = split_scenes(dataset_dir / cfg.split, cfg.val_fraction)
+    train_ds = InstanceDataset(dataset_dir, cfg.split, obj_ids, crop_size=cfg.crop_size, min_visib=cfg.min_visib,
+                               augment=AugmentConfig() if cfg.augment else None, seed=cfg.seed, scene_ids=train_scenes,
+                               cache_frames=max(4, cfg.mix_images))
+    val_ds = InstanceDataset(dataset_dir, cfg.split, obj_ids, crop_size=cfg.crop_size, min_visib=cfg.min_visib,
+                             augment=None, seed=cfg.seed, scene_ids=val_scenes)
+    specs = train_ds.specs
+    pseudo = pseudo_symmetry_transforms(cfg.pseudo_symmetries, dataset_dir, specs)
+    weights, affines = _tables(specs, obj_ids, cfg, pseudo)
+
+    torch.manual_seed(cfg.seed)
+    net_cfg = {"n_keypoints": train_ds.num_keypoints, "backbone": cfg.backbone, "n_objects": len(obj_ids),
+               "decoder_width": cfg.decoder_width}
+    model = build_network({**net_cfg, "pretrained": cfg.pretrained} if cfg.pretrained else net_cfg).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=0.1, patience=cfg.patience)
+    start_epoch, best, history, step = 0, math.inf, [], 0
+    last = runs.last_checkpoint(out)
+    if resume and last.is_file():
+        ck = load_checkpoint(last, map_location=device)
+        if ck.get("kind") != KIND or ck.get("obj_ids") != obj_ids:
+            raise DltposeError(f"{last}: not a checkpoint of this model (objects {ck.get('obj_ids')}, want {obj_ids})")
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+        start_epoch, best, history, step = ck["epoch"] + 1, ck["best_val"], ck["history"], ck["step"]
+        set_rng_state(ck["rng"])
+        if dist.main:
+            note(f"{name}: resuming from {last} after epoch {ck['epoch'] + 1}")
+    elif resume and dist.main:
+        note(f"{name}: --resume but no {last}: starting from scratch")
+    if dist.world > 1:
+        from torch.nn.parallel import DistributedDataParallel as DDP
+        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model) if device.type == "cuda" else model
+        ddp = DDP(model, device_ids=[device.index] if device.type == "cuda" else None)
+    else:
+        ddp = model
+    core = ddp.module if dist.world > 1 else ddp
+
+    tb = None
+    if dist.main:
+        out.mkdir(parents=True, exist_ok=True)
+        from torch.utils.tensorboard import SummaryWriter   # slow to import: only the writing rank needs it
+        tb = SummaryWriter(str(out / "tb"))
+        card = ModelCard(name=name, dataset=cfg.dataset, obj_ids=obj_ids, network=network_config(core),
+                         crop_size=cfg.crop_size, pad=train_ds.pad,
+                         objects={o: ObjectCard(specs[o].keypoints, list(specs[o].pairs), specs[o].symmetric,
+                                                specs[o].info.diameter_mm) for o in obj_ids},
+                         parameters=count_parameters(core), train_scenes=train_scenes, val_scenes=val_scenes,
+                         config=asdict(cfg))
+        card.save(runs.model_card_path(out))
+
+    sampler = RankSlice(ImageGroupedSampler(train_ds, shuffle=True, seed=cfg.seed, images_per_group=cfg.mix_images),
+                        dist.rank, dist.world)
+    val_sampler = RankSlice(ImageGroupedSampler(val_ds, shuffle=False), dist.rank, dist.world)
+    loader_kw = dict(batch_size=cfg.batch_size, num_workers=cfg.workers, pin_memory=device.type == "cuda",
+                     persistent_workers=False)
+    n_obj = len(obj_ids)
+    for epoch in range(start_epoch, cfg.epochs):
+        torch.manual_seed(_epoch_seed(cfg.seed, epoch))
+        sampler.set_epoch(epoch)
+        train_ds.set_epoch(epoch)
+        loader = DataLoader(train_ds, sampler=sampler, **loader_kw)
+        steps = len(loader) if cfg.max_steps is None else min(len(loader), cfg.max_steps)
+        ddp.train()
+        bar = tqdm(total=steps, desc=f"{name} epoch {epoch + 1}/{cfg.epochs}", unit="step", file=sys.stderr,
+                   disable=None if dist.main else True)
+        t0, seen, run_loss = time.perf_counter(), 0, 0.0
+        for i, batch in enumerate(loader):
+            if i >= steps:
+                break
+            loss, parts, _ = _loss(ddp, batch, device, n_obj, weights, affines, cfg.n_bins)
+            check_finite(loss, step, "training loss", hint="lower --lr or check the data")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            seen += int(batch["input"].shape[0]) * dist.world
+            lv = float(loss.detach())
+            run_loss += (lv - run_loss) / (i + 1)             # the epoch's mean training loss
+            if tb is not None:
+                tb.add_scalar("train/total", lv, step)
+                for k in ("radial", "nocs", "pseudo_symmetric"):
+                    tb.add_scalar(f"train/{k}", float(parts[k]), step)
+            bar.set_postfix(loss=f"{lv:.4f}", mean=f"{run_loss:.4f}", samples_s=f"{seen / (time.perf_counter() - t0):.1f}")
+            bar.update(1)
+        bar.close()
+        val_loader = DataLoader(val_ds, sampler=val_sampler, **{**loader_kw, "num_workers": 0})
+        val = _validate(ddp, val_loader, device, n_obj, weights, affines, cfg.n_bins, dist)
+        check_finite(val, step, "validation loss")
+        sched.step(val)
+        improved = val < best
+        best = min(best, val)
+        lr = opt.param_groups[0]["lr"]
+        history.append({"epoch": epoch + 1, "train_loss": run_loss, "val_loss": val, "lr": lr, "step": step,
+                        "seconds": time.perf_counter() - t0})
+        if dist.main:
+            tb.add_scalar("val/total", val, step)
+            tb.add_scalar("train/lr", lr, step)
+            _log_images(tb, core, val_ds, device, n_obj, step)
+            state = {"kind": KIND, "obj_ids": obj_ids, "network": network_config(core),
+                     "model": core.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+                     "epoch": epoch, "step": step, "best_val": best, "history": history, "rng": rng_state(),
+                     "crop_size": cfg.crop_size}
+            save_checkpoint(last, state)
+            if improved:
+                save_checkpoint(runs.best_checkpoint(out), state)
+            note(f"{name} epoch {epoch + 1}/{cfg.epochs}: train {run_loss:.4f}, val {val:.4f}, lr {lr:.1e}"
+                 + (" (best)" if improved else ""))
+    if tb is not None:
+        tb.close()
+    return {"name": name, "obj_ids": obj_ids, "best_val": best, "epochs": cfg.epochs, "history": history,
+            "dir": str(out)}
+
+
+def _log_images(tb, model, val_ds, device, n_obj, step) -> None:
+    """TensorBoard images of the first validation sample: input RGB, radial channel 0 (prediction
+    | target, dm) and the DLT surface error (mm, 0-20 mm scale)."""
+    sample = val_ds[0]
+    batch = {k: v[None] if isinstance(v, torch.Tensor) else v for k, v in sample.items()}
+    model.eval()
+    with torch.no_grad():
+        pred = _forward(model, batch, device, n_obj)
+    spec = val_ds.specs[int(sample["obj_id"])]
+    m = sample["target_mask"]
+    r_p, r_t = pred["radial"][0, 0].cpu(), sample["radial"][0]
+    hi = float(max(r_t.max(), 1e-6))
+    tb.add_image("val/input_rgb", sample["input"][:3].clamp(0, 1), step)
+    tb.add_image("val/radial0_pred_target", (torch.cat([r_p * m[0], r_t], dim=1) / hi).clamp(0, 1)[None], step)
+    err = surface_error_image(pred["radial"][0], sample["radial"], m, spec.keypoints)
+    tb.add_image("val/surface_error_0_20mm", torch.from_numpy(np.clip(err / 20.0, 0, 1))[None], step)
+
+
+def train(cfg: TrainConfig, resume: bool = False) -> list[dict]:
+    """Train every model the config asks for; returns their summaries."""
+    dataset_dir = Path(cfg.data) / cfg.dataset
+    if not (dataset_dir / cfg.split).is_dir():
+        raise DatasetNotFoundError(f"{dataset_dir / cfg.split} not found: --data is the folder given to "
+                                   f"datagen.render --out, holding {cfg.dataset}/{cfg.split}/")
+    obj_ids = sorted(load_object_specs(dataset_dir, cfg.obj_ids))
+    dist, device = init_distributed(cfg.device)
+    jobs = ([(runs.model_name(obj_ids, True), obj_ids)] if cfg.per_dataset
+            else [(runs.model_name([o], False), [o]) for o in obj_ids])
+    out = []
+    try:
+        for name, ids in jobs:
+            out.append(train_model(cfg, name, ids, dist, device, resume))
+    finally:
+        if dist.world > 1:
+            import torch.distributed as td
+            td.destroy_process_group()
+    return out
