@@ -20,7 +20,9 @@ import time
 from pathlib import Path
 
 from bench.report import emit, parser
-from datagen import render as gen
+from datagen import runners
+from datagen.job import STAGES, Job, SceneWorker, prepare_dataset_dir, scaled_camera
+from dltpose.datasets import open_dataset
 
 
 def rss_mb() -> float:
@@ -34,7 +36,7 @@ def _started(_: int) -> int:
 
 
 def _scene_in_worker(scene_id: int) -> dict:
-    stats = gen.render_scene(scene_id)
+    stats = runners.render_in_pool_worker(scene_id)
     stats["rss_mb"] = rss_mb()
     stats["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return stats
@@ -43,14 +45,14 @@ def _scene_in_worker(scene_id: int) -> dict:
 def run_pool(renderer: str, frames: int, frames_per_scene: int, image_scale: float, options: dict,
              workers: int) -> dict:
     out = Path(tempfile.mkdtemp(prefix=f"bench_render_{renderer}_"))
-    source = gen.open_dataset("icbin")
-    camera = gen.scaled_camera(source.preset.camera, image_scale)
-    gen.prepare_dataset_dir(source, out / "icbin", camera, None, 0)
-    job = gen.Job("icbin", None, str(out), "train_pbr", 0, frames_per_scene, renderer, options, image_scale)
+    source = open_dataset("icbin")
+    camera = scaled_camera(source.preset.camera, image_scale)
+    prepare_dataset_dir(source, out / "icbin", camera, None, 0)
+    job = Job("icbin", None, str(out), "train_pbr", 0, frames_per_scene, renderer, options, image_scale)
     n_scenes = -(-frames // frames_per_scene)
-    totals = {"sample": 0.0, "physics": 0.0, "render": 0.0, "gt": 0.0, "write": 0.0}
+    totals = dict.fromkeys(STAGES, 0.0)
     done, peak = 0, 0.0
-    with mp.get_context("spawn").Pool(workers, initializer=gen._init_worker, initargs=(job,)) as pool:
+    with mp.get_context("spawn").Pool(workers, initializer=runners.init_pool_worker, initargs=(job,)) as pool:
         pool.map(_started, range(workers), chunksize=1)
         t0 = time.perf_counter()
         for stats in pool.imap_unordered(_scene_in_worker, range(n_scenes)):
@@ -72,18 +74,18 @@ def run(renderer: str, frames: int, frames_per_scene: int, image_scale: float, o
     if workers > 1:
         return run_pool(renderer, frames, frames_per_scene, image_scale, options, workers)
     out = Path(tempfile.mkdtemp(prefix=f"bench_render_{renderer}_"))
-    source = gen.open_dataset("icbin")
-    camera = gen.scaled_camera(source.preset.camera, image_scale)
-    gen.prepare_dataset_dir(source, out / "icbin", camera, None, 0)
-    job = gen.Job("icbin", None, str(out), "train_pbr", 0, frames_per_scene, renderer, options, image_scale)
-    gen._init_worker(job)
-    totals = {"sample": 0.0, "physics": 0.0, "render": 0.0, "gt": 0.0, "write": 0.0}
+    source = open_dataset("icbin")
+    camera = scaled_camera(source.preset.camera, image_scale)
+    prepare_dataset_dir(source, out / "icbin", camera, None, 0)
+    job = Job("icbin", None, str(out), "train_pbr", 0, frames_per_scene, renderer, options, image_scale)
+    worker = SceneWorker(job)
+    totals = dict.fromkeys(STAGES, 0.0)
     done = 0
     rss_first = None
     t0 = time.perf_counter()
     scene_id = 0
     while done < frames:
-        stats = gen.render_scene(scene_id)
+        stats = worker.render_scene(scene_id)
         for k, v in stats["timings"].items():
             totals[k] += v
         done += stats["frames"]
@@ -91,7 +93,7 @@ def run(renderer: str, frames: int, frames_per_scene: int, image_scale: float, o
         if rss_first is None:
             rss_first = rss_mb()
     wall = time.perf_counter() - t0
-    gen._STATE["renderer"].close()
+    worker.close()
     row = {"renderer": renderer, "workers": 1, "frames": done, "scenes": scene_id,
            "size": f"{camera.width}x{camera.height}", "frames_per_s": done / wall}
     row.update({f"{k}_ms": 1000 * v / done for k, v in totals.items()})

@@ -15,11 +15,11 @@ Units and frames
   model -> world transform with its translation in mm, meshes are in mm in the model frame, the
   world frame has z up and the (bin's) floor top at z = 0.
 * Blender works in **metres** (gravity 9.81 m/s^2; Bullet's tolerances are tuned for metre-sized
-  worlds), so every length crosses the boundary through :data:`M_PER_MM` / :data:`MM_PER_M`:
-  mesh vertices and pose translations are multiplied by 1e-3 on the way in (:func:`_matrix_m`,
-  :func:`_blender_mesh`), the settled translations by 1e3 on the way out (:func:`_pose_mm`), and
-  the collision margin likewise. Nothing else is scaled (rotations are unitless, masses kg,
-  times s).
+  worlds), so every length crosses the boundary through :mod:`datagen.blender_io`: mesh vertices
+  and pose translations are multiplied by 1e-3 on the way in (:func:`~datagen.blender_io.to_blender`,
+  :func:`~datagen.blender_io.new_mesh`), the settled translations by 1e3 on the way out
+  (:func:`~datagen.blender_io.from_blender`), and the collision margin likewise (``M_PER_MM``).
+  Nothing else is scaled (rotations are unitless, masses kg, times s).
 * Each Blender object's mesh holds the body's collision points **in the model frame**, its
   origin is the model frame's origin and its scale is 1. Blender's rigid bodies rotate about the
   object origin (Blender has no centre-of-mass offset: the body's centre of mass *is* the
@@ -50,11 +50,10 @@ from pathlib import Path
 
 import numpy as np
 
+from datagen.blender_io import M_PER_MM, from_blender, new_mesh, to_blender
 from datagen.scene import Scene, SceneObject
 from dltpose.errors import DltposeError
 
-M_PER_MM = 1e-3           # Blender length (m) = project length (mm) * M_PER_MM
-MM_PER_M = 1e3
 HULL_TOLERANCE_MM = 1.0   # collision hulls are simplified to within this (see _hull_vertices)
 GRAVITY_M_S2 = 9.81
 
@@ -267,10 +266,9 @@ def _thickened_box(vertices_mm: np.ndarray, pose_mm: np.ndarray, min_thickness_m
     region stays where it is: the grown box's corners (8, 3) and its pose (world, mm).
 
     Why: Blender gives Bullet no continuous collision detection, and a body falling at ~4 m/s
-    moves 15 mm per 240 Hz step, more than the 10 mm bin floor: small bodies tunnel through it
-    (12-25 mm boxes dropped from 0.6-1 m: 6 of 48 fell through the 10 mm floor, none through the
-    thickened one). Only the physics copy grows, outward (the floor downward, walls outward), so
-    nothing a body inside the region can touch changes."""
+    moves 15 mm per 240 Hz step, more than the 10 mm bin floor: small bodies tunnel through it,
+    not through the thickened one. Only the physics copy grows, outward (the floor downward,
+    walls outward), so nothing a body inside the region can touch changes."""
     half = np.abs(np.asarray(vertices_mm, dtype=np.float64)).max(0)
     a = int(np.argmin(half))
     grow = max(0.0, min_thickness_mm - 2 * half[a])
@@ -326,41 +324,6 @@ def _max_motion_mm(history: np.ndarray, points_mm: np.ndarray) -> np.ndarray:
     return np.sqrt((disp ** 2).sum(-1)).max(axis=(0, 2))
 
 
-# ---------------------------------------------------------------------------------------------
-# Blender (metres inside)
-
-def _matrix_m(pose_mm: np.ndarray):
-    """A project pose (4x4, translation in mm) as a Blender matrix (translation in m)."""
-    from mathutils import Matrix
-    T = np.array(pose_mm, dtype=np.float64)
-    T[:3, 3] *= M_PER_MM
-    return Matrix(T.tolist())
-
-
-def _pose_mm(matrix_world) -> np.ndarray:
-    """A Blender ``matrix_world`` (m; float32 inside Blender) as a project pose (4x4, mm, float64)."""
-    T = np.array(matrix_world, dtype=np.float64)
-    T[:3, 3] *= MM_PER_M
-    return T
-
-
-def _blender_mesh(bpy, name: str, vertices_mm: np.ndarray, faces: np.ndarray | None = None):
-    """A Blender mesh of ``vertices_mm`` (model frame, mm) scaled to metres; faces optional
-    (convex-hull and box shapes need only the vertices)."""
-    me = bpy.data.meshes.new(name)
-    v = np.asarray(vertices_mm, dtype=np.float64) * M_PER_MM
-    me.vertices.add(len(v))
-    me.vertices.foreach_set("co", v.astype(np.float32).ravel())
-    if faces is not None and len(faces):
-        f = np.asarray(faces, dtype=np.int32)
-        me.loops.add(f.size)
-        me.loops.foreach_set("vertex_index", f.ravel())
-        me.polygons.add(len(f))
-        me.polygons.foreach_set("loop_start", np.arange(0, f.size, 3, dtype=np.int32))
-    me.update()
-    return me
-
-
 def settle(scene: Scene, *, max_time_s: float = 2.0, extend_time_s: float = 2.0, frame_rate: float = 30.0,
            substeps: int = 8, solver_iterations: int = 10, settle_threshold_mm: float = 2.0,
            settle_window_s: float = 0.25, moving_threshold_mm: float = 10.0, margin_mm: float = 1.0,
@@ -375,11 +338,12 @@ def settle(scene: Scene, *, max_time_s: float = 2.0, extend_time_s: float = 2.0,
 
     Units: every length argument is in **mm** (converted to metres for Blender inside), times
     are simulated seconds. Defaults suit household objects of a few cm to ~15 cm dropped from up
-    to ~0.8 m, as :func:`datagen.sample.sample_scene` lays them out:
+    to ~0.8 m, as :func:`datagen.scene.sample.sample_scene` lays them out:
 
     * Time: ``frame_rate`` frames per simulated second, each ``substeps`` Bullet steps: 240 Hz.
-      A body falling from 0.7 m reaches 3.7 m/s, 15 mm per step; at 120 Hz most 12-25 mm boxes
-      dropped from 0.6-1 m fell through the floor, at 180 Hz 1 in 48, at 240 Hz none. ``solver_iterations`` per step (Blender's default).
+      A body falling from 0.7 m reaches 3.7 m/s, 15 mm per step: fewer steps per second let
+      small boxes (12-25 mm) dropped from 0.6-1 m tunnel through the floor. ``solver_iterations``
+      per step (Blender's default).
     * Stopping: after each frame, the motion of every body still in the region (the largest
       displacement of any of its points over the last ``settle_window_s``) is measured. The run
       stops as soon as all are below ``settle_threshold_mm`` (at rest: 8 mm/s by default,
@@ -387,10 +351,10 @@ def settle(scene: Scene, *, max_time_s: float = 2.0, extend_time_s: float = 2.0,
       ``moving_threshold_mm`` (only slow creep left, 40 mm/s), and at ``max_time_s +
       extend_time_s`` at the latest; bodies still above ``moving_threshold_mm`` then (falling,
       tumbling) are removed as ``"not_at_rest"``. Bullet has no rolling resistance, so cups on
-      their side and heaps leaning on them creep at a few mm/s for seconds: of 50 IC-BIN bin
-      scenes (16-29 bodies), none met the rest threshold, 30 stopped at 2.0-2.1 s and 20 ran
-      on (mean 2.3 s) with ~8 bodies per scene still creeping (``report.moving``), in contact,
-      not in flight; 3 of 1097 bodies were removed as not at rest.
+      their side and heaps leaning on them creep at a few mm/s for seconds: IC-BIN bin scenes
+      rarely meet the rest threshold and stop on the creep rule, with the creeping bodies (in
+      contact, not in flight) listed in ``report.moving``; very few bodies are removed as not at
+      rest.
     * Shapes: dynamic bodies use the convex hull of their vertices, simplified to within
       ``hull_tolerance_mm`` (speed) and shrunk by ``margin_mm``, Bullet's collision margin, which
       grows it back (Blender's default margin of 40 mm would make blobs of objects a few cm
@@ -402,9 +366,8 @@ def settle(scene: Scene, *, max_time_s: float = 2.0, extend_time_s: float = 2.0,
       values, so contacts get friction 0.49 (paper and cardboard on plastic or cardboard) and
       restitution 0.09 (household objects barely bounce). ``linear_damping`` and
       ``angular_damping``: the fraction of velocity lost per second; the strong angular damping
-      stands in for the rolling resistance Bullet lacks (of 10 cups dropped alone, 3 still
-      rolled after 3 s with 0.3; with 0.9 all rested by 2.5 s), the linear one for drag (a 0.7 m
-      drop lands 4 % slower).
+      stands in for the rolling resistance Bullet lacks (with it, a cup dropped alone rests
+      within 2.5 s), the linear one for drag (a 0.7 m drop lands 4 % slower).
     * Removal: a body is removed if a hull vertex lies more than ``bounds_tolerance_mm`` outside
       |x| <= half_x, |y| <= half_y, 0 <= z <= max_z (``scene.bounds_mm``). A body whose origin
       is ``escape_mm`` below the floor has fallen out and no longer holds up the rest test.
@@ -470,11 +433,11 @@ def settle(scene: Scene, *, max_time_s: float = 2.0, extend_time_s: float = 2.0,
 
         def add_body(o: SceneObject, key, vertices_mm, faces, body_type: str, shape: str, pose_mm: np.ndarray):
             if key not in meshes:
-                meshes[key] = _blender_mesh(bpy, f"dltpose_physics_{len(meshes)}", vertices_mm, faces)
+                meshes[key] = new_mesh(bpy, f"dltpose_physics_{len(meshes)}", vertices_mm, faces)
                 created_meshes.append(meshes[key])
             bo = bpy.data.objects.new(f"dltpose_physics_{o.name}", meshes[key])
             created_objects.append(bo)
-            bo.matrix_world = _matrix_m(pose_mm)        # origin = model origin, scale 1, metres
+            bo.matrix_world = to_blender(pose_mm)       # origin = model origin, scale 1, metres
             bscene.collection.objects.link(bo)
             rb_collection.objects.link(bo)
             rb = bo.rigid_body
@@ -523,7 +486,8 @@ def settle(scene: Scene, *, max_time_s: float = 2.0, extend_time_s: float = 2.0,
         while not settled and frames < max_frames:
             frames += 1
             bscene.frame_set(1 + frames)
-            poses = np.array([_pose_mm(b.evaluated_get(depsgraph).matrix_world) for b in bodies]).reshape(n, 4, 4)
+            poses = np.array([from_blender(b.evaluated_get(depsgraph).matrix_world)
+                              for b in bodies]).reshape(n, 4, 4)
             history.append(poses)
             if trace is not None:
                 trace.append(poses)

@@ -16,7 +16,9 @@ installed, and sees OUT (and ``--bop-path``, when given) at the same absolute pa
 filesystem. A task fails with the node's name when it cannot see the output folder, and the
 driver checks at the end that every scene's files are visible to it.
 
-``ray`` is imported only from here, and this module only when ``--ray-address`` is given.
+``ray`` is imported only from here, and this module only when ``--ray-address`` is given. A task
+runs the same :class:`datagen.job.SceneWorker` as the in-process and pool runners
+(:mod:`datagen.runners`).
 """
 from __future__ import annotations
 
@@ -29,6 +31,7 @@ import time
 from pathlib import Path
 from typing import Callable, Iterable
 
+from datagen.job import Job, SceneWorker
 from dltpose.errors import DltposeError
 
 LOCAL = "local"
@@ -111,7 +114,7 @@ def shutdown() -> None:
         ray.shutdown()
 
 
-def portable_job(job, bop_root: Path | None):
+def portable_job(job: Job, bop_root: Path | None) -> Job:
     """The job with absolute paths, so that a worker with another working directory (or environment:
     ``$BOP_PATH`` is the driver's) reads and writes the same folders."""
     return dataclasses.replace(job, out_dir=str(Path(job.out_dir).resolve()),
@@ -120,7 +123,7 @@ def portable_job(job, bop_root: Path | None):
 
 # --- worker side --------------------------------------------------------------------------------
 
-_JOB = None                          # the job this worker process's renderer was set up for
+_WORKER: SceneWorker | None = None   # this Ray worker process's worker, for the job it was set up for
 
 
 def _where() -> str:
@@ -132,32 +135,30 @@ def _where() -> str:
     return f"{socket.gethostname()} ({ip})"
 
 
-def render_scene_task(job, probe: str, gl: str, scene_id: int) -> dict:
+def render_scene_task(job: Job, probe: str, gl: str, scene_id: int) -> dict:
     """One scene, in a Ray worker process: check that the driver's output is visible here, set the
     worker up for ``job`` (once per process and job), render and write the scene, return its stats."""
-    global _JOB
-    from datagen import render
+    global _WORKER
 
     if not Path(probe).is_file():
         raise DltposeError(f"Ray worker on {_where()} cannot see {probe}, which the driver wrote: OUT must be "
                            f"on a filesystem shared by all Ray nodes, at the same path")
-    if _JOB != job:
-        from datagen.render_pyrender import select_platform
+    if _WORKER is None or _WORKER.job != job:
+        from datagen.renderers.gl_platform import select_platform
         try:
             select_platform(gl)
         except (RuntimeError, ValueError) as exc:
             raise DltposeError(f"Ray worker on {_where()}: offscreen GL: {exc}") from None
-        if _JOB is not None:
-            render._STATE["renderer"].close()       # one GL context per process
-            _JOB = None
-        render._init_worker(job)
-        _JOB = job
-    return render.render_scene(scene_id)
+        if _WORKER is not None:
+            _WORKER.close()                 # one GL context per process
+            _WORKER = None
+        _WORKER = SceneWorker(job)
+    return _WORKER.render_scene(scene_id)
 
 
 # --- driver side --------------------------------------------------------------------------------
 
-def run_scenes(job, todo: Iterable[int], probe: Path, gl: str, cpus_per_task: float,
+def run_scenes(job: Job, todo: Iterable[int], probe: Path, gl: str, cpus_per_task: float,
                on_result: Callable[[dict], None]) -> None:
     """Render the ``todo`` scenes as Ray tasks (``cpus_per_task`` CPUs each), calling ``on_result``
     with each scene's statistics as it finishes. A task's DltposeError becomes this process's."""

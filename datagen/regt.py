@@ -23,8 +23,8 @@ from dltpose.bop.models_info import load_models_info
 from dltpose.bop.scene_gt import load_scene_gt
 from dltpose.cli import run_cli
 from dltpose.errors import BopFormatError
-from dltpose.gt import frame_maps
-from dltpose.keypoints import load_keypoints, save_keypoints
+from dltpose.geometry.dense_maps import frame_maps
+from dltpose.geometry.keypoints import load_keypoints, save_keypoints
 
 
 def regt_scene(scene: Path, keypoints: dict, infos: dict) -> int:
@@ -53,7 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     infos = load_models_info(args.data / "models" / "models_info.json")
     kps = {}
     for obj_id in infos:
-        p = args.keypoints / f"obj_{obj_id:06d}.json"
+        p = layout.keypoints_path(args.keypoints, obj_id)
         if p.is_file():
             kps[obj_id] = load_keypoints(p)
     if not kps:
@@ -66,7 +66,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     for sid in tqdm(scenes, unit="scene", desc="regt", disable=None):
         frames += regt_scene(layout.scene_dir(args.data / args.split, sid), {i: k.keypoints for i, k in kps.items()}, infos)
     for obj_id, ks in kps.items():
-        save_keypoints(args.data / "keypoints" / f"obj_{obj_id:06d}.json", ks)
+        save_keypoints(layout.keypoints_path(layout.keypoints_dir(args.data), obj_id), ks)
     print(f"recomputed the radial channels of {frames} frames in {len(scenes)} scenes with the keypoints of {args.keypoints}")
     return 0
 

@@ -13,57 +13,28 @@ id % N == I) and ``--workers K`` (separate processes: Blender is not thread-safe
 files as one process. A rerun skips complete scenes and redoes incomplete ones. ``--ray-address``
 runs every scene as a task on a Ray cluster instead (see :mod:`datagen.ray_backend`; OUT must then
 be on a filesystem that every node sees at the same path).
+
+This module is the command only: arguments -> :class:`datagen.job.Job` -> a runner
+(:mod:`datagen.runners`, :mod:`datagen.ray_backend`) -> the summary line.
 """
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
 import os
-import shutil
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
-
-from dltpose.bop.camera import CameraIntrinsics, save_camera
-from dltpose.bop.layout import bop_root, model_path, scene_dir
-from dltpose.bop.models_info import save_models_info
+from datagen.job import STAGES, Job, prepare_dataset_dir, scaled_camera
+from datagen.runners import run_in_pool, run_in_process
+from dltpose.bop.layout import bop_root, scene_dir
 from dltpose.cli import note, run_cli
-from dltpose.datasets import DatasetSource, open_dataset
+from dltpose.datasets import open_dataset
 from dltpose.errors import DltposeError
-from dltpose.keypoints import load_keypoints, make_keypoints, save_keypoints
 
 DEFAULT_SCENES = 5
 DEFAULT_FRAMES = 5
-
-
-@dataclass(frozen=True)
-class Job:
-    """What every worker needs to render scenes of one run (picklable)."""
-    dataset: str
-    bop_path: str | None
-    out_dir: str
-    split: str
-    seed: int
-    frames: int
-    renderer: str
-    renderer_options: dict
-    image_scale: float
-
-
-def scaled_camera(cam: CameraIntrinsics, s: float) -> CameraIntrinsics:
-    """The camera with its image ``s`` times as large (pixel-centre convention kept)."""
-    if s == 1.0:
-        return cam
-    K = cam.K.copy()
-    K[0, 0] *= s
-    K[1, 1] *= s
-    K[0, 2] = (K[0, 2] + 0.5) * s - 0.5
-    K[1, 2] = (K[1, 2] + 0.5) * s - 0.5
-    return CameraIntrinsics(K, int(round(cam.width * s)), int(round(cam.height * s)), cam.depth_scale)
 
 
 def parse_shard(text: str) -> tuple[int, int]:
@@ -76,102 +47,10 @@ def parse_shard(text: str) -> tuple[int, int]:
     return i, n
 
 
-def prepare_dataset_dir(source: DatasetSource, out: Path, camera: CameraIntrinsics, keypoints_dir: Path | None,
-                        seed: int) -> dict[int, np.ndarray]:
-    """Write camera.json, models/ and keypoints/ beside the splits; return the keypoints (mm)."""
-    save_camera(out / "camera.json", camera)
-    models = out / "models"
-    models.mkdir(parents=True, exist_ok=True)
-    for obj_id in source.obj_ids:
-        dst = model_path(models, obj_id)
-        if not dst.exists():
-            tmp = dst.with_suffix(".ply.tmp")
-            shutil.copyfile(source.model_path(obj_id), tmp)
-            tmp.replace(dst)
-    save_models_info(models / "models_info.json", {i: source.models_info[i] for i in source.obj_ids})
-    kp_dir = out / "keypoints"
-    out_kp = {}
-    for obj_id in source.obj_ids:
-        name = f"obj_{obj_id:06d}.json"
-        dst = kp_dir / name
-        if keypoints_dir is not None:
-            ks = load_keypoints(keypoints_dir / name)
-            save_keypoints(dst, ks)
-        elif dst.is_file():
-            ks = load_keypoints(dst)       # a resumed run keeps the keypoints its radial maps use
-        else:
-            from dltpose.bop.models import load_model
-            ks = make_keypoints(load_model(source.model_path(obj_id)), "auto", seed=seed,
-                                symmetric=source.models_info[obj_id].is_symmetric)
-            ks.obj_id = obj_id
-            save_keypoints(dst, ks)
-        out_kp[obj_id] = ks.keypoints
-    return out_kp
-
-
-# --- worker side --------------------------------------------------------------------------------
-
-_STATE: dict = {}
-
-
-def _init_worker(job: Job) -> None:
-    from datagen.renderer import make_renderer
-
-    source = open_dataset(job.dataset, job.bop_path)
-    camera = scaled_camera(source.preset.camera, job.image_scale)
-    out = Path(job.out_dir) / source.name
-    keypoints = {obj_id: load_keypoints(out / "keypoints" / f"obj_{obj_id:06d}.json").keypoints
-                 for obj_id in source.obj_ids}
-    _STATE.update(job=job, source=source, camera=camera, keypoints=keypoints,
-                  renderer=make_renderer(job.renderer, camera, **job.renderer_options))
-
-
-def render_scene(scene_id: int, on_frame=None) -> dict:
-    """Sample, settle, render and write one scene; returns its statistics."""
-    from datagen.physics import settle
-    from datagen.sample import sample_scene, sample_views
-    from datagen.writer import SceneWriter
-
-    job, source = _STATE["job"], _STATE["source"]
-    recipe = source.preset.recipe
-    t = {"sample": 0.0, "physics": 0.0, "render": 0.0, "gt": 0.0, "write": 0.0}
-    t0 = time.perf_counter()
-    scene = sample_scene(source, scene_id, job.seed)
-    scene.camera = _STATE["camera"]
-    t["sample"] += time.perf_counter() - t0
-    t0 = time.perf_counter()
-    settle(scene)
-    t["physics"] += time.perf_counter() - t0
-    t0 = time.perf_counter()
-    views = sample_views(scene, job.frames, job.seed, recipe.camera_radius_m, recipe.camera_elevation_deg)
-    t["sample"] += time.perf_counter() - t0
-    out = scene_dir(Path(job.out_dir) / source.name / job.split, scene_id)
-    writer = SceneWriter(out, scene, _STATE["keypoints"], source.models_info, source.preset.objects)
-    for im_id, view in enumerate(views):
-        t0 = time.perf_counter()
-        images = _STATE["renderer"].render(scene, view)
-        t["render"] += time.perf_counter() - t0
-        writer.add_frame(im_id, view, images)
-        if on_frame:
-            on_frame()
-    removed = list(scene.physics.get("removed", []))
-    writer.finish({"scene_id": scene_id, "seed": job.seed, "frames": len(views), "targets": len(scene.targets),
-                   "distractors": len(scene.distractors), "removed_by_physics": removed})
-    t["gt"] += writer.timings["gt"]
-    t["write"] += writer.timings["write"]
-    return {"scene_id": scene_id, "frames": len(views), "removed": len(removed), "timings": t}
-
-
-def _render_scene_in_pool(scene_id: int) -> dict:
-    return render_scene(scene_id)
-
-
-# --- driver -------------------------------------------------------------------------------------
-
 def select_gl(choice: str | None) -> str:
     """Fix the offscreen GL platform for this process and its workers (they inherit the
     environment) before anything imports OpenGL, and say which one is in use."""
-    from datagen.render_pyrender import select_platform
+    from datagen.renderers.gl_platform import select_platform
     try:
         gl = select_platform(choice)
     except (RuntimeError, ValueError) as exc:
@@ -255,7 +134,7 @@ def _run(args: argparse.Namespace, shard_i: int, shard_n: int, gl: str, ray_back
     todo = [i for i in ids if not is_complete(scene_dir(split_dir, i))]
     if len(todo) < len(ids):
         note(f"{len(ids) - len(todo)} of {len(ids)} scenes already complete in {split_dir}: skipping them")
-    totals = {"sample": 0.0, "physics": 0.0, "render": 0.0, "gt": 0.0, "write": 0.0}
+    totals = dict.fromkeys(STAGES, 0.0)
     frames = removed = 0
     t_start = time.perf_counter()
     bar = tqdm(total=len(todo) * args.frames_per_scene, unit="frame", desc=f"{source.name} {args.split}",
@@ -268,27 +147,19 @@ def _run(args: argparse.Namespace, shard_i: int, shard_n: int, gl: str, ray_back
         for k, v in stats["timings"].items():
             totals[k] += v
 
+    def collect_scene(stats: dict) -> None:       # runners that report whole scenes only
+        collect(stats)
+        bar.update(stats["frames"])
+
     try:
         if ray_backend is not None:
-            def on_result(stats: dict) -> None:
-                collect(stats)
-                bar.update(stats["frames"])
             ray_backend.run_scenes(ray_backend.portable_job(job, bop_root(args.bop_path)), todo,
-                                   (out / "camera.json").resolve(), gl, args.ray_cpus_per_task, on_result)
+                                   (out / "camera.json").resolve(), gl, args.ray_cpus_per_task, collect_scene)
             ray_backend.check_visible({sid: scene_dir(split_dir, sid) for sid in todo}, is_complete)
         elif args.workers == 1 or len(todo) <= 1:
-            _init_worker(job)
-            try:
-                for sid in todo:
-                    collect(render_scene(sid, on_frame=lambda: bar.update(1)))
-            finally:
-                _STATE["renderer"].close()
+            run_in_process(job, todo, collect, on_frame=lambda: bar.update(1))
         else:
-            ctx = mp.get_context("spawn")       # fresh interpreters: bpy and EGL dislike fork
-            with ctx.Pool(args.workers, initializer=_init_worker, initargs=(job,)) as pool:
-                for stats in pool.imap_unordered(_render_scene_in_pool, todo):
-                    collect(stats)
-                    bar.update(stats["frames"])
+            run_in_pool(job, todo, args.workers, collect_scene)
     finally:
         bar.close()
     wall = time.perf_counter() - t_start

@@ -6,6 +6,7 @@ For a scene folder ``OUT/DATASET/SPLIT/SCENEID/`` a :class:`SceneWriter` writes,
 (:mod:`dltpose.bop.gt_exr`); at the end ``scene_camera.json``, ``scene_gt.json``,
 ``scene_gt_info.json``, ``scene_gt_coco.json`` and, last, the completion marker ``.complete``.
 Every file goes through a temporary name and a rename; a folder without the marker is incomplete.
+The per-instance annotations (BOP's gt_info, COCO's) are computed by :mod:`datagen.annotate`.
 """
 from __future__ import annotations
 
@@ -17,17 +18,17 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.renderer import FrameImages
+from datagen.annotate import coco_annotation, coco_document, gt_info_from_pixels, instance_pixels
+from datagen.renderers import FrameImages
 from datagen.scene import CameraView, Scene
 from dltpose.bop import layout
 from dltpose.bop.camera import SceneCamera, save_scene_camera
-from dltpose.bop.coco import bbox_xywh, rle_from_pixels
 from dltpose.bop.fileio import save_json, write_text_atomic
 from dltpose.bop.gt_exr import GtFrame, write_gt_exr
 from dltpose.bop.images import write_depth, write_mask, write_rgb
 from dltpose.bop.models_info import ModelInfo
 from dltpose.bop.scene_gt import GtInfo, GtPose, save_scene_gt, save_scene_gt_info
-from dltpose.gt import frame_maps
+from dltpose.geometry.dense_maps import frame_maps
 
 MARKER = ".complete"
 DEPTH_SCALE = 0.1      # mm per depth-PNG unit of generated data: 0.1 mm steps up to 6.5 m
@@ -35,42 +36,6 @@ DEPTH_SCALE = 0.1      # mm per depth-PNG unit of generated data: 0.1 mm steps u
 
 def is_complete(scene_dir: Path) -> bool:
     return (Path(scene_dir) / MARKER).is_file()
-
-
-def gt_info(full: np.ndarray, visible: np.ndarray, depth_mm: np.ndarray) -> GtInfo:
-    """BOP's annotation of one instance from its full and visible masks and the frame's depth:
-    px_count_valid counts full-mask pixels with depth, visib_fract = visible / full."""
-    n_all = int(full.sum())
-    n_vis = int(visible.sum())
-    return GtInfo(bbox_obj=bbox_xywh(full), bbox_visib=bbox_xywh(visible), px_count_all=n_all,
-                  px_count_valid=int((full & (depth_mm > 0)).sum()), px_count_visib=n_vis,
-                  visib_fract=float(n_vis / n_all) if n_all else 0.0)
-
-
-def instance_pixels(instance: np.ndarray, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(rows, cols) of the pixels of instances 1..n, from one pass over the image."""
-    rows, cols = np.nonzero(instance)
-    ids = instance[rows, cols]
-    order = np.argsort(ids, kind="stable")
-    rows, cols, ids = rows[order], cols[order], ids[order]
-    starts = np.searchsorted(ids, np.arange(1, n + 2))
-    return [(rows[starts[k]:starts[k + 1]], cols[starts[k]:starts[k + 1]]) for k in range(n)]
-
-
-def gt_info_from_pixels(full: np.ndarray, rows: np.ndarray, cols: np.ndarray, depth_mm: np.ndarray) -> GtInfo:
-    """:func:`gt_info` with the visible mask given as its pixels; works on the full mask's box."""
-    x, y, w, h = bbox_xywh(full)
-    if w < 0:
-        n_all = n_valid = 0
-    else:
-        crop = full[y:y + h, x:x + w]
-        n_all = int(crop.sum())
-        n_valid = int((crop & (depth_mm[y:y + h, x:x + w] > 0)).sum())
-    n_vis = int(len(rows))
-    box_v = ([int(cols.min()), int(rows.min()), int(cols.max() - cols.min() + 1), int(rows.max() - rows.min() + 1)]
-             if n_vis else [-1, -1, -1, -1])
-    return GtInfo(bbox_obj=[x, y, w, h], bbox_visib=box_v, px_count_all=n_all, px_count_valid=n_valid,
-                  px_count_visib=n_vis, visib_fract=float(n_vis / n_all) if n_all else 0.0)
 
 
 class SceneWriter:
@@ -138,10 +103,8 @@ class SceneWriter:
             info = gt_info_from_pixels(full, rows, cols, depth)
             infos.append(info)
             if info.px_count_visib > 0:
-                self.coco_annotations.append({
-                    "id": len(self.coco_annotations), "image_id": int(im_id), "category_id": int(poses[k].obj_id),
-                    "iscrowd": 0, "area": info.px_count_visib, "bbox": info.bbox_visib,
-                    "segmentation": rle_from_pixels(rows, cols, shape), "ignore": info.visib_fract < 0.1})
+                self.coco_annotations.append(coco_annotation(len(self.coco_annotations), im_id, poses[k].obj_id,
+                                                             info, rows, cols, shape))
         # The EXR first: it is the largest job.
         self._pending = [self._pool.submit(fn, *a) for fn, *a in jobs[2:3] + jobs[:2] + jobs[3:]]
         self.timings["write"] += time.perf_counter() - t1
@@ -161,10 +124,8 @@ class SceneWriter:
         save_scene_camera(layout.scene_camera_path(self.dir), self.cameras)
         save_scene_gt(layout.scene_gt_path(self.dir), self.gt)
         save_scene_gt_info(layout.scene_gt_info_path(self.dir), self.gt_info)
-        coco = {"info": {"description": f"{self.scene.dataset} synthetic scene {self.scene.scene_id}"},
-                "licenses": [], "categories": [{"id": i, "name": n, "supercategory": self.scene.dataset}
-                                               for i, n in sorted(self.categories.items())],
-                "images": self.coco_images, "annotations": self.coco_annotations}
+        coco = coco_document(f"{self.scene.dataset} synthetic scene {self.scene.scene_id}", self.scene.dataset,
+                             self.categories, self.coco_images, self.coco_annotations)
         save_json(layout.scene_gt_coco_path(self.dir), coco)
         write_text_atomic(self.dir / MARKER, json.dumps(summary, sort_keys=True, default=float) + "\n")
         self.timings["write"] += time.perf_counter() - t0

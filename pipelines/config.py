@@ -19,13 +19,15 @@ import importlib.util
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Callable, Iterable, Mapping
 
 import yaml
 
+from dltpose.assets import PIPELINE_PRESETS_DIR
+from dltpose.cli import DEVICE_HELP, device_name
 from dltpose.errors import DltposeError
 
-PRESETS_DIR = Path(__file__).resolve().parent.parent / "assets" / "pipelines"
+PRESETS_DIR = PIPELINE_PRESETS_DIR
 DEFAULT_PRESET = "tiny"
 CONFIG_FILE = "config.yaml"
 
@@ -42,6 +44,7 @@ class Key:
     types: tuple = ()
     choices: tuple | None = None
     minimum: float | None = None
+    check: Callable[[str], str] | None = None     # raises ValueError naming what is accepted
     hashed: bool = True
     help: str = ""
 
@@ -82,7 +85,8 @@ SCHEMA: dict[str, Any] = {
     "preset": _str("custom", help="the preset this configuration started from (informational)", hashed=False),
     "dataset": _str("icbin", help="dataset preset or custom dataset name"),
     "bop_path": _str(None, help="BOP root with DATASET/models (null: the built-in models, IC-BIN only)", null=True),
-    "device": _str("auto", ("auto", "cpu", "cuda"), "device of training and inference", hashed=False),
+    "device": Key("auto", (str,), help=f"device of training and inference: {DEVICE_HELP}", hashed=False,
+                  check=device_name),
     "assets": {
         "symmetries": _str("auto", ("auto", "detect", "keep"),
                            "auto: detect from the geometry when models_info.json records none; detect: always; "
@@ -197,6 +201,11 @@ def check_value(path: str, value: Any) -> Any:
                           f"{' or null' if None in spec.types else ''}, got {value!r}")
     if spec.choices is not None and value not in spec.choices:
         raise ConfigError(f"config key {path}: {value!r} is not one of {', '.join(spec.choices)}")
+    if spec.check is not None and value is not None:
+        try:
+            value = spec.check(value)
+        except ValueError as exc:
+            raise ConfigError(f"config key {path}: {exc}") from None
     if spec.minimum is not None and isinstance(value, (int, float)) and value < spec.minimum:
         raise ConfigError(f"config key {path}: must be >= {spec.minimum:g}, got {value!r}")
     return value

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Sequence
 
 from datagen import preview, render
-from dltpose import dataset_info
+from dltpose.datasets import info as dataset_info
 from dltpose.cli import run_cli
 
 

@@ -4,11 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from datagen.render import scaled_camera
-from datagen.sample import look_at, sample_scene, sample_views, scene_rng
+from datagen.annotate import gt_info
+from datagen.job import scaled_camera
 from datagen.scene import TextureSpec
-from datagen.textures import make_texture
-from datagen.writer import gt_info
+from datagen.scene.sample import look_at, sample_scene, sample_views, scene_rng
+from datagen.scene.textures import make_texture
 from dltpose.bop.camera import CameraIntrinsics
 from dltpose.bop.coco import bbox_xywh, rle_decode, rle_encode
 from dltpose.bop.gt_exr import GtFrame, read_gt_exr, write_gt_exr
@@ -126,7 +126,7 @@ def test_scaled_camera_keeps_pixel_centres():
 
 
 def test_gt_info_from_pixels_equals_the_mask_computation(rng):
-    from datagen.writer import gt_info_from_pixels, instance_pixels
+    from datagen.annotate import gt_info_from_pixels, instance_pixels
     inst = rng.integers(0, 4, (40, 50)).astype(np.uint32)
     inst[:10] = 0
     depth = rng.random((40, 50)).astype(np.float32)

@@ -19,7 +19,7 @@ from dltpose import bop
 from dltpose.bop import layout
 from dltpose.bop.coco import rle_decode
 from dltpose.bop.gt_exr import read_gt_exr
-from dltpose.keypoints import load_keypoints
+from dltpose.geometry.keypoints import load_keypoints
 
 ARGS = ["--dataset", "icbin", "--renderer", "pyrender", "--scenes", "2", "--frames-per-scene", "2",
         "--image-scale", "0.25", "--seed", "5"]
@@ -102,7 +102,7 @@ def test_ground_truth_agrees_with_independent_recomputation(run_a):
                 assert np.abs(g.nocs[rows, cols] - nocs).max() < 1e-5
                 # the pixels' 3D points lie on the model's surface in the annotated pose
                 from scipy.spatial import cKDTree
-                from dltpose.shape import sample_surface
+                from dltpose.geometry.shape import sample_surface
                 surf = sample_surface(bop.load_model(d / "models" / f"obj_{p.obj_id:06d}.ply"), 60000, seed=0)
                 assert np.median(cKDTree(surf).query(obj)[0]) < 1.0
                 checked += 1
@@ -175,7 +175,7 @@ def test_regt_recomputes_radial_channels(run_a, tmp_path):
     data = tmp_path / "icbin"
     shutil.copytree(run_a / "icbin", data)
     kp = tmp_path / "kp"
-    r = run_module("dltpose.keypoints", "--models", str(data / "models"), "--method", "bbox", "--num", "6", "--out", str(kp))
+    r = run_module("dltpose.geometry.keypoints", "--models", str(data / "models"), "--method", "bbox", "--num", "6", "--out", str(kp))
     assert r.returncode == 0, r.stderr
     r = run_module("datagen.regt", "--data", str(data), "--keypoints", str(kp))
     assert r.returncode == 0, r.stderr

@@ -15,7 +15,7 @@ import pytest
 from conftest import REPO
 from datagen import physics
 from datagen.physics import PhysicsError, settle
-from datagen.sample import box_mesh, build_bin, pose, sample_scene, scene_rng
+from datagen.scene.sample import box_mesh, build_bin, pose, sample_scene, scene_rng
 from datagen.scene import Material, Scene, SceneObject
 from dltpose.bop import load_model
 from dltpose.datasets import open_dataset
@@ -142,7 +142,7 @@ def test_settle_is_deterministic_in_a_fresh_process(settled):
     _, first, _, _ = settled
     code = ("import copy, hashlib, numpy as np\n"
             "from dltpose.datasets import open_dataset\n"
-            "from datagen.sample import sample_scene\n"
+            "from datagen.scene.sample import sample_scene\n"
             "from datagen.physics import settle\n"
             f"s = sample_scene(open_dataset('icbin'), {SCENE_ID}, {SEED})\n"
             "settle(s)\n"

@@ -5,7 +5,7 @@ Blender state (scene switches free their datablocks, an outside reset is survive
 Tiny images and few samples: the whole file takes seconds of Cycles time on a shared CPU.
 
 ``bpy`` is imported when this file is collected, i.e. before any test runs: pymeshlab (used by
-dltpose.builtin_models and test_symmetry) bundles an older Embree, and once it is loaded
+dltpose.datasets.builtin_models and test_symmetry) bundles an older Embree, and once it is loaded
 ``import bpy`` fails with "undefined symbol: rtcGetSceneTraversable"; loaded the other way round
 both work."""
 from __future__ import annotations
@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen.render_blender import (BlenderRenderer, blender_camera_matrix, blender_camera_params, linear_to_srgb,
-                                    srgb_to_linear)
-from datagen.sample import box_mesh, look_at, sample_scene, sample_views
+from datagen.renderers.blender import BlenderRenderer, blender_camera_matrix, blender_camera_params
+from datagen.renderers.color import linear_to_srgb, srgb_to_linear
 from datagen.scene import CameraView, Light, Material, Scene, SceneObject
+from datagen.scene.sample import box_mesh, look_at, sample_scene, sample_views
 from dltpose.bop.camera import CameraIntrinsics
 from dltpose.bop.ply import Mesh
 
@@ -176,7 +176,7 @@ def test_texture_is_mapped_by_world_xy_over_texture_mm(renderer, cam):
     pixel centre's world (x, y) / texture_mm (u right, v up, image row 0 at v = 1, repeated),
     as the pyrender renderer maps it."""
     from datagen.scene import TextureSpec
-    from datagen.textures import make_texture
+    from datagen.scene.textures import make_texture
 
     spec = TextureSpec("noise", ((0.9, 0.9, 0.9), (0.05, 0.05, 0.05)), scale=3.0, seed=4, size=128)
     tex_mm = 300.0
@@ -247,16 +247,16 @@ def test_scene_switches_free_their_datablocks_and_outside_resets_are_survived(re
 
 def _pyrender():
     try:
-        from datagen.render_pyrender import PyrenderRenderer
+        from datagen.renderers.pyrender import PyrenderRenderer
     except ImportError as e:            # the pyrender renderer or its OpenGL is missing
-        pytest.fail(f"datagen.render_pyrender is required for the Blender renderer's geometry: {e}")
+        pytest.fail(f"datagen.renderers.pyrender is required for the Blender renderer's geometry: {e}")
     return PyrenderRenderer
 
 
 @pytest.fixture(scope="module")
 def icbin_frame():
     """A sampled IC-BIN scene (drop poses, the textured bin), camera scaled to 160 x 120."""
-    from datagen.render import scaled_camera
+    from datagen.job import scaled_camera
     from dltpose.datasets import open_dataset
 
     source = open_dataset("icbin")
@@ -294,7 +294,7 @@ def test_icbin_scene_end_to_end(icbin_frame):
 
 
 def test_geometry_is_the_pyrender_renderers(icbin_frame):
-    """Geometry comes from datagen.render_pyrender: identical arrays, so both renderers write the
+    """Geometry comes from datagen.renderers.pyrender: identical arrays, so both renderers write the
     same ground truth; and the Cycles RGB agrees with it (targets' silhouettes in the image)."""
     cam, scene, view, frame = icbin_frame
     ref = _pyrender()(cam)

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen.render_pyrender import PyrenderRenderer, camera_pose_gl, linear_to_srgb
-from datagen.sample import box_mesh, look_at, sample_scene, sample_views
+from datagen.renderers.color import linear_to_srgb
+from datagen.renderers.pyrender import PyrenderRenderer, camera_pose_gl
 from datagen.scene import CameraView, Light, Material, Scene, SceneObject, TextureSpec
+from datagen.scene.sample import box_mesh, look_at, sample_scene, sample_views
 from dltpose.bop.camera import CameraIntrinsics
 from dltpose.bop.models import load_model
 from dltpose.bop.ply import Mesh

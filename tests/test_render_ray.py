@@ -100,7 +100,7 @@ def test_ray_client_address_fails_clearly_without_a_server():
 
 
 def _job(out: Path):
-    from datagen.render import Job
+    from datagen.job import Job
     return Job("icbin", None, str(out), "train_pbr", 5, 1, "pyrender", {}, 0.25)
 
 

@@ -10,10 +10,11 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from dltpose.assets import PAPER_RESULTS as PAPER_RESULTS_FILE
 from dltpose.errors import DltposeError
 from pipelines.report.document import NOT_RECORDED
 
-PAPER_RESULTS = Path(__file__).resolve().parents[2] / "assets" / "pipelines" / "paper_results.yaml"
+PAPER_RESULTS = PAPER_RESULTS_FILE
 
 
 def load_yaml(path: Path) -> Any:

@@ -1,6 +1,7 @@
 """The scene description: everything physics, the renderers and the writer need, and nothing else.
 
-One :class:`Scene` is sampled from a dataset preset and a seed (:mod:`datagen.sample`); physics
+One :class:`Scene` is sampled from a dataset preset and a seed (:mod:`datagen.scene.sample`, with
+procedural textures from :mod:`datagen.scene.textures`); physics
 (:mod:`datagen.physics`) replaces the objects' drop poses by settled ones; each renderer turns
 (scene, view) into images; the writer turns images + scene into BOP files. Everything after the
 sampling is deterministic given the scene.
@@ -28,7 +29,7 @@ TextureKind = Literal["noise", "checker", "wood", "marble", "plain"]
 
 @dataclass(frozen=True)
 class TextureSpec:
-    """A procedural texture, generated in code by :func:`datagen.textures.make_texture`.
+    """A procedural texture, generated in code by :func:`datagen.scene.textures.make_texture`.
 
     ``colors``: two sRGB colours in [0, 1] blended by the pattern; ``scale``: pattern features
     per texture (higher = finer); ``seed``: the pattern's randomness; ``size`` px (square)."""

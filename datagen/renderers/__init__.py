@@ -4,6 +4,11 @@ Every renderer returns :class:`FrameImages`. The geometry (depth, which object e
 each target's unoccluded silhouette) must be exact at pixel centres (OpenCV convention: pixel
 (u, v) = (column, row) has its centre at integer coordinates), never anti-aliased or blended;
 the RGB may be anti-aliased. A new renderer is one new module registered in ``RENDERERS``.
+
+Beside the interface: :mod:`~datagen.renderers.color` (sRGB <-> linear) and
+:mod:`~datagen.renderers.gl_platform` (the offscreen OpenGL choice, made before OpenGL is
+imported), shared by the back-ends :mod:`~datagen.renderers.pyrender` and
+:mod:`~datagen.renderers.blender`.
 """
 from __future__ import annotations
 
@@ -43,8 +48,8 @@ class Renderer(Protocol):
 
 # name -> "module:Class"; the class takes (camera: CameraIntrinsics, **options).
 RENDERERS = {
-    "pyrender": "datagen.render_pyrender:PyrenderRenderer",
-    "blender": "datagen.render_blender:BlenderRenderer",
+    "pyrender": "datagen.renderers.pyrender:PyrenderRenderer",
+    "blender": "datagen.renderers.blender:BlenderRenderer",
 }
 
 

@@ -9,7 +9,7 @@ Design
 * **RGB: Cycles** (path tracing, Principled BSDF, the scene's point and area lights and world
   colour; OpenImageDenoise on request; GPU (OptiX, CUDA, HIP, oneAPI, Metal) when ``device="auto"``
   finds one, else CPU).
-* **Geometry: delegated to** :class:`datagen.render_pyrender.PyrenderRenderer` (``depth_mm``,
+* **Geometry: delegated to** :class:`datagen.renderers.pyrender.PyrenderRenderer` (``depth_mm``,
   ``object_index``, ``full_masks`` of its output; its RGB is dropped). Why not Cycles passes:
   Cycles writes the Z and object-index passes from the first sample's camera ray, which the pixel
   filter jitters (even at the smallest ``filter_width``, 0.01 px, the ray lands up to 0.005 px
@@ -40,15 +40,17 @@ u in [-0.5, W - 0.5] and the optical axis (u = cx) sits cx + 0.5 px from the lef
   ``R_c2w(blender) = R_w2c.T @ diag(1, -1, -1)``, camera centre ``-R_w2c.T @ t_w2c``.
 
 Units: the Blender scene is in **metres** (Cycles' ray offsets and light falloff assume metre-sized
-worlds): mesh vertices are scaled by 1e-3 once when the Blender mesh is made, pose and light
-translations and the area-light size by 1e-3 at every hand-over; rotations are unitless, light
-powers in W (Blender's convention, as :class:`datagen.scene.Light`).
+worlds; the conversions are :mod:`datagen.blender_io`'s, shared with physics): mesh vertices are
+scaled by 1e-3 once when the Blender mesh is made, pose and light translations and the area-light
+size by 1e-3 at every hand-over; rotations are unitless, light powers in W (Blender's convention,
+as :class:`datagen.scene.Light`).
 
 Colours: ``Material.base_color`` (and ``emission``) are sRGB and are converted to linear for
-Blender; ``Light.color`` and ``Scene.background`` are linear already. The image is written with
-the "Standard" view transform (plain sRGB encoding, no AgX/Filmic tone mapping), no dithering.
-Procedural textures (:func:`datagen.textures.make_texture`) become in-memory sRGB images sampled
-at u = x_world / texture_mm, v = y_world / texture_mm (image row 0 at the top, v up; repeated).
+Blender (:func:`datagen.renderers.color.srgb_to_linear`); ``Light.color`` and
+``Scene.background`` are linear already. The image is written with the "Standard" view transform
+(plain sRGB encoding, no AgX/Filmic tone mapping), no dithering. Procedural textures
+(:func:`datagen.scene.textures.make_texture`) become in-memory sRGB images sampled at
+u = x_world / texture_mm, v = y_world / texture_mm (image row 0 at the top, v up; repeated).
 
 State: ``bpy`` is imported and reset (``read_factory_settings(use_empty=True)``) when the renderer
 is constructed. Everything it creates lives in its own Blender scene and datablocks named with a
@@ -77,38 +79,28 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
-import sys
 import tempfile
 import time
 from collections import OrderedDict
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from datagen.renderer import FrameImages
+from datagen.blender_io import M_PER_MM, MM_PER_M, as_matrix, new_mesh, quiet_stdout, to_blender
+from datagen.renderers import FrameImages
+from datagen.renderers.color import linear_to_srgb, srgb_to_linear
 from datagen.scene import CameraView, Light, Material, Scene, SceneObject
 from dltpose.bop.camera import CameraIntrinsics
 
-M_PER_MM = 1e-3
-MM_PER_M = 1e3
+# What ``datagen.render_blender`` (this module's old name) offered, the colour curves included.
+__all__ = ["BlenderRenderer", "blender_camera_params", "blender_camera_matrix", "srgb_to_linear", "linear_to_srgb",
+           "SENSOR_WIDTH_MM", "GPU_BACKENDS", "DENOISE", "M_PER_MM", "MM_PER_M"]
+
 SENSOR_WIDTH_MM = 36.0
 GPU_BACKENDS = ("OPTIX", "CUDA", "HIP", "ONEAPI", "METAL")
 DENOISE = {None: None, "none": None, "fast": "FAST", "accurate": "ACCURATE"}
 
 _instances = 0
-
-
-def srgb_to_linear(c) -> np.ndarray:
-    """sRGB-encoded values in [0, 1] -> linear (IEC 61966-2-1)."""
-    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
-    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
-
-
-def linear_to_srgb(c) -> np.ndarray:
-    """Linear values -> sRGB encoding in [0, 1] (inverse of :func:`srgb_to_linear`)."""
-    c = np.clip(np.asarray(c, dtype=np.float64), 0.0, 1.0)
-    return np.where(c <= 0.0031308, 12.92 * c, 1.055 * c ** (1 / 2.4) - 0.055)
 
 
 def blender_camera_params(camera: CameraIntrinsics) -> dict:
@@ -141,12 +133,6 @@ def blender_camera_matrix(view: CameraView) -> np.ndarray:
     return M
 
 
-def _pose_m(pose_mm: np.ndarray) -> np.ndarray:
-    T = np.array(pose_mm, dtype=np.float64)
-    T[:3, 3] *= M_PER_MM
-    return T
-
-
 def _mesh_file_key(path: Path) -> tuple:
     st = os.stat(path)
     return ("file", str(Path(path).resolve()), st.st_size, st.st_mtime_ns)
@@ -162,7 +148,7 @@ class BlenderRenderer:
     threads, 0 = all), ``persistent_data`` (keep Cycles' scene between frames),
     ``mesh_cache`` (model meshes kept across scenes), ``pixel_filter_width`` (px, the RGB's
     Blackman-Harris anti-aliasing filter), ``geometry``: a renderer that supplies depth_mm,
-    object_index and full_masks (default: a :class:`datagen.render_pyrender.PyrenderRenderer`
+    object_index and full_masks (default: a :class:`datagen.renderers.pyrender.PyrenderRenderer`
     for the same camera with ``rgb=False`` and ``geometry_options``, made on first use and
     closed by :meth:`close`; one given here is left open); ``quiet``: silence Blender's
     per-frame output on stdout."""
@@ -393,30 +379,22 @@ class BlenderRenderer:
         """A Blender mesh (metres) of a project mesh (mm): positions, faces, normals (custom split
         normals from the model's vertex normals, else smooth shading with sharp edges over 30 deg),
         PLY colours as the colour attribute "Col" (sRGB bytes)."""
-        bpy = self._bpy
-        V = np.asarray(mesh.vertices, dtype=np.float64) * M_PER_MM
+        n_vertices = len(mesh.vertices)
         F = np.asarray(mesh.faces, dtype=np.int32).reshape(-1, 3)
-        me = bpy.data.meshes.new(name)
-        me.vertices.add(len(V))
-        me.vertices.foreach_set("co", V.astype(np.float32).ravel())
-        me.loops.add(F.size)
-        me.loops.foreach_set("vertex_index", F.ravel())
-        me.polygons.add(len(F))
-        me.polygons.foreach_set("loop_start", np.arange(0, F.size, 3, dtype=np.int32))
-        me.update()
+        me = new_mesh(self._bpy, name, mesh.vertices, F)
         if smooth and len(F):
             me.polygons.foreach_set("use_smooth", np.ones(len(F), dtype=bool))
             N = getattr(mesh, "normals", None)
-            if N is not None and len(N) == len(V) and np.all(np.isfinite(N)):
+            if N is not None and len(N) == n_vertices and np.all(np.isfinite(N)):
                 n = np.asarray(N, dtype=np.float64)
                 n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
                 me.normals_split_custom_set_from_vertices(n.astype(np.float32))
             else:
                 me.set_sharp_from_angle(angle=np.radians(30.0))
         C = getattr(mesh, "colors", None)
-        if C is not None and len(C) == len(V):
+        if C is not None and len(C) == n_vertices:
             attr = me.color_attributes.new("Col", "BYTE_COLOR", "POINT")
-            rgba = np.ones((len(V), 4), dtype=np.float32)
+            rgba = np.ones((n_vertices, 4), dtype=np.float32)
             rgba[:, :3] = np.asarray(C, dtype=np.float32)[:, :3] / 255.0
             attr.data.foreach_set("color_srgb", rgba.ravel())
         me.update()
@@ -454,7 +432,7 @@ class BlenderRenderer:
                 bpy.data.meshes.remove(d)
 
     def _texture_image(self, spec, name: str):
-        from datagen.textures import make_texture
+        from datagen.scene.textures import make_texture
         bpy = self._bpy
         tex = make_texture(spec)
         h, w = tex.shape[:2]
@@ -524,7 +502,7 @@ class BlenderRenderer:
         lo = bpy.data.objects.new(name, ld)
         T = np.eye(4)                   # an area light emits along its local -z: down
         T[:3, 3] = np.asarray(light.position_mm, dtype=np.float64) * M_PER_MM
-        lo.matrix_world = _matrix(T)
+        lo.matrix_world = as_matrix(T)
         lo.visible_camera = False       # lights are not part of the geometry: never seen directly
         coll.objects.link(lo)
         return lo
@@ -565,7 +543,7 @@ class BlenderRenderer:
             bo.material_slots[0].link = "OBJECT"
             bo.material_slots[0].material = mat
             bo.pass_index = k + 1
-            bo.matrix_world = _matrix(_pose_m(o.pose))
+            bo.matrix_world = to_blender(o.pose)
             coll.objects.link(bo)
             built["objects"].append(bo.name)
             built["poses"].append(np.array(o.pose, dtype=np.float64))
@@ -589,7 +567,7 @@ class BlenderRenderer:
         b = self._built
         for k, o in enumerate(scene.objects):
             if not np.array_equal(b["poses"][k], o.pose):
-                objs[b["objects"][k]].matrix_world = _matrix(_pose_m(o.pose))
+                objs[b["objects"][k]].matrix_world = to_blender(o.pose)
                 b["poses"][k] = np.array(o.pose, dtype=np.float64)
 
     def prepare(self, scene: Scene) -> float:
@@ -615,7 +593,7 @@ class BlenderRenderer:
         t = {"build": self.prepare(scene)}
         t0 = time.perf_counter()
         bs = bpy.data.scenes[self._scene_name]
-        bs.camera.matrix_world = _matrix(blender_camera_matrix(view))
+        bs.camera.matrix_world = as_matrix(blender_camera_matrix(view))
         bs.cycles.seed = _frame_seed(scene, view)
         if self._rgb_path.exists():
             self._rgb_path.unlink()
@@ -623,7 +601,7 @@ class BlenderRenderer:
         # reads an override's (Python) context dict while it has released the GIL, which crashes
         # (segfault in BPY_context_member_get) whenever another Python thread runs meanwhile,
         # e.g. the writer encoding the previous frame.
-        with _quiet_stdout(self.quiet):
+        with quiet_stdout(self.quiet):
             bpy.ops.render.render(write_still=True, scene=bs.name)
         t["rgb"] = time.perf_counter() - t0
         t0 = time.perf_counter()
@@ -640,7 +618,7 @@ class BlenderRenderer:
 
     def _geometry_renderer(self):
         if self._geometry is None:
-            from datagen.render_pyrender import PyrenderRenderer
+            from datagen.renderers.pyrender import PyrenderRenderer
             options = {"rgb": False, **self._geometry_options}       # its colour pass is not needed
             self._geometry = PyrenderRenderer(self.camera, **options)
         return self._geometry
@@ -680,30 +658,6 @@ class BlenderRenderer:
 
     def __exit__(self, *exc):
         self.close()
-
-
-@contextmanager
-def _quiet_stdout(quiet: bool):
-    """Send the process's stdout (file descriptor 1, where Blender prints "Saved: ..." per
-    frame) to /dev/null meanwhile; errors still arrive as Python exceptions."""
-    if not quiet:
-        yield
-        return
-    sys.stdout.flush()
-    saved = os.dup(1)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
-        yield
-    finally:
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
-
-
-def _matrix(T: np.ndarray):
-    from mathutils import Matrix
-    return Matrix(np.asarray(T, dtype=np.float64).tolist())
 
 
 def _frame_seed(scene: Scene, view: CameraView) -> int:

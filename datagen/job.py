@@ -1,0 +1,154 @@
+"""One run's job, its output folder, and the worker that turns one scene id into one scene folder.
+
+A :class:`Job` says what to render (dataset, split, seed, frames per scene, renderer and its
+options, image scale) and where (``out_dir``); it is picklable, so the same job reaches
+in-process, pool (:mod:`datagen.runners`) and Ray (:mod:`datagen.ray_backend`) workers.
+:func:`prepare_dataset_dir` writes what every scene refers to (camera.json, models/,
+keypoints/) before any worker starts. A :class:`SceneWorker` holds one process's renderer and
+does sample -> settle -> render -> write for one scene at a time.
+
+Scenes are seeded by (seed, scene id) (:func:`datagen.scene.sample.scene_rng`), so a scene's
+files are the same bytes whichever worker, process or order renders it.
+"""
+from __future__ import annotations
+
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from dltpose.bop.camera import CameraIntrinsics, save_camera
+from dltpose.bop.layout import keypoints_dir, keypoints_path, model_path, scene_dir
+from dltpose.bop.models_info import save_models_info
+from dltpose.datasets import DatasetSource, open_dataset
+from dltpose.geometry.keypoints import load_keypoints, make_keypoints, save_keypoints
+
+STAGES = ("sample", "physics", "render", "gt", "write")     # the timings of a scene's statistics
+
+
+@dataclass(frozen=True)
+class Job:
+    """What every worker needs to render scenes of one run (picklable). ``out_dir``: the output
+    root (scenes go to ``out_dir/DATASET/split/SCENEID``); ``renderer_options``: keyword
+    arguments of the renderer class; ``image_scale``: the preset camera's image scale."""
+    dataset: str
+    bop_path: str | None
+    out_dir: str
+    split: str
+    seed: int
+    frames: int
+    renderer: str
+    renderer_options: dict
+    image_scale: float
+
+
+def scaled_camera(cam: CameraIntrinsics, s: float) -> CameraIntrinsics:
+    """The camera with its image ``s`` times as large (pixel-centre convention kept)."""
+    if s == 1.0:
+        return cam
+    K = cam.K.copy()
+    K[0, 0] *= s
+    K[1, 1] *= s
+    K[0, 2] = (K[0, 2] + 0.5) * s - 0.5
+    K[1, 2] = (K[1, 2] + 0.5) * s - 0.5
+    return CameraIntrinsics(K, int(round(cam.width * s)), int(round(cam.height * s)), cam.depth_scale)
+
+
+def prepare_dataset_dir(source: DatasetSource, out: Path, camera: CameraIntrinsics, user_keypoints: Path | None,
+                        seed: int) -> dict[int, np.ndarray]:
+    """Write camera.json, models/ and keypoints/ beside the splits of ``out`` (``OUT/DATASET``);
+    return the keypoints (N_k, 3) mm by object id. The keypoints are copied from the folder
+    ``user_keypoints`` (``obj_OBJID.json`` files) when given, else kept from a resumed run, else
+    computed (seeded by ``seed``)."""
+    save_camera(out / "camera.json", camera)
+    models = out / "models"
+    models.mkdir(parents=True, exist_ok=True)
+    for obj_id in source.obj_ids:
+        dst = model_path(models, obj_id)
+        if not dst.exists():
+            tmp = dst.with_suffix(".ply.tmp")
+            shutil.copyfile(source.model_path(obj_id), tmp)
+            tmp.replace(dst)
+    save_models_info(models / "models_info.json", {i: source.models_info[i] for i in source.obj_ids})
+    out_kp = {}
+    for obj_id in source.obj_ids:
+        dst = keypoints_path(keypoints_dir(out), obj_id)
+        if user_keypoints is not None:
+            ks = load_keypoints(keypoints_path(user_keypoints, obj_id))
+            save_keypoints(dst, ks)
+        elif dst.is_file():
+            ks = load_keypoints(dst)       # a resumed run keeps the keypoints its radial maps use
+        else:
+            from dltpose.bop.models import load_model
+            ks = make_keypoints(load_model(source.model_path(obj_id)), "auto", seed=seed,
+                                symmetric=source.models_info[obj_id].is_symmetric)
+            ks.obj_id = obj_id
+            save_keypoints(dst, ks)
+        out_kp[obj_id] = ks.keypoints
+    return out_kp
+
+
+class SceneWorker:
+    """One process's worker for ``job``: the dataset, the scaled camera, the keypoints that
+    :func:`prepare_dataset_dir` wrote, and one renderer, set up once and used for every scene it
+    is given. Call :meth:`close` (or use it as a context manager) to free the renderer."""
+
+    def __init__(self, job: Job):
+        from datagen.renderers import make_renderer
+
+        self.job = job
+        self.source = open_dataset(job.dataset, job.bop_path)
+        self.camera = scaled_camera(self.source.preset.camera, job.image_scale)
+        self.dataset_dir = Path(job.out_dir) / self.source.name
+        kp_dir = keypoints_dir(self.dataset_dir)
+        self.keypoints = {obj_id: load_keypoints(keypoints_path(kp_dir, obj_id)).keypoints
+                          for obj_id in self.source.obj_ids}
+        self.renderer = make_renderer(job.renderer, self.camera, **job.renderer_options)
+
+    def render_scene(self, scene_id: int, on_frame=None) -> dict:
+        """Sample, settle, render and write one scene (``on_frame()`` after each frame); returns
+        its statistics: ``scene_id``, ``frames``, ``removed`` (objects physics took out) and
+        ``timings`` (seconds per stage of :data:`STAGES`)."""
+        from datagen.physics import settle
+        from datagen.scene.sample import sample_scene, sample_views
+        from datagen.writer import SceneWriter
+
+        job, source = self.job, self.source
+        recipe = source.preset.recipe
+        t = dict.fromkeys(STAGES, 0.0)
+        t0 = time.perf_counter()
+        scene = sample_scene(source, scene_id, job.seed)
+        scene.camera = self.camera
+        t["sample"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        settle(scene)
+        t["physics"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        views = sample_views(scene, job.frames, job.seed, recipe.camera_radius_m, recipe.camera_elevation_deg)
+        t["sample"] += time.perf_counter() - t0
+        out = scene_dir(self.dataset_dir / job.split, scene_id)
+        writer = SceneWriter(out, scene, self.keypoints, source.models_info, source.preset.objects)
+        for im_id, view in enumerate(views):
+            t0 = time.perf_counter()
+            images = self.renderer.render(scene, view)
+            t["render"] += time.perf_counter() - t0
+            writer.add_frame(im_id, view, images)
+            if on_frame:
+                on_frame()
+        removed = list(scene.physics.get("removed", []))
+        writer.finish({"scene_id": scene_id, "seed": job.seed, "frames": len(views), "targets": len(scene.targets),
+                       "distractors": len(scene.distractors), "removed_by_physics": removed})
+        t["gt"] += writer.timings["gt"]
+        t["write"] += writer.timings["write"]
+        return {"scene_id": scene_id, "frames": len(views), "removed": len(removed), "timings": t}
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
