@@ -125,7 +125,7 @@ def main() -> None:
     from dltpose.bop.camera import load_scene_camera
     from dltpose.bop.models_info import load_models_info
     models_dir = ev.models_folder(dataset_dir)
-    infos = load_models_info(models_dir / "models_info.json")
+    infos = load_models_info(layout.models_info_path(models_dir))
     ev._init_worker(str(models_dir), infos, sorted({e.obj_id for _, e in kept}), E.vsd_delta_mm("icbin"), E.VSD_TAUS)
     done, t0 = 0, time.perf_counter()
     by_image: dict = {}

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from dltpose.bop.camera import CameraIntrinsics, save_camera
-from dltpose.bop.layout import keypoints_dir, keypoints_path, model_path, scene_dir
+from dltpose.bop.layout import keypoints_dir, keypoints_path, model_path, models_info_path, scene_dir
 from dltpose.bop.models_info import save_models_info
 from dltpose.datasets import DatasetSource, open_dataset
 from dltpose.geometry.keypoints import load_keypoints, make_keypoints, save_keypoints
@@ -71,7 +71,7 @@ def prepare_dataset_dir(source: DatasetSource, out: Path, camera: CameraIntrinsi
             tmp = dst.with_suffix(".ply.tmp")
             shutil.copyfile(source.model_path(obj_id), tmp)
             tmp.replace(dst)
-    save_models_info(models / "models_info.json", {i: source.models_info[i] for i in source.obj_ids})
+    save_models_info(models_info_path(models), {i: source.models_info[i] for i in source.obj_ids})
     out_kp = {}
     for obj_id in source.obj_ids:
         dst = keypoints_path(keypoints_dir(out), obj_id)

@@ -50,7 +50,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--keypoints", required=True, type=Path, help="folder of obj_OBJID.json keypoint files")
     ap.add_argument("--split", default="train_pbr")
     args = ap.parse_args(argv)
-    infos = load_models_info(args.data / "models" / "models_info.json")
+    infos = load_models_info(layout.models_info_path(args.data / "models"))
     kps = {}
     for obj_id in infos:
         p = layout.keypoints_path(args.keypoints, obj_id)

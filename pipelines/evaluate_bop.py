@@ -2,7 +2,7 @@
 
     python -m pipelines.evaluate_bop --run RUN_DIR --bop-path ROOT --dataset icbin [--split test]
         [--targets test_targets_bop19.json] [--oracle-masks] [--max-images N] [--workers K]
-        [--device auto|cpu|cuda] [--out DIR]
+        [--device auto|cpu|cuda[:N]] [--out DIR]
 
 Three stages, recorded like the main pipeline's (``DIR/stages/*.json``, ``DIR/pipeline.log``,
 ``DIR/config.yaml``; a rerun skips what is up to date), in ``DIR`` (default
@@ -28,8 +28,9 @@ from typing import Any, Mapping, Sequence
 
 import yaml
 
-from dltpose.bop.layout import BOP_PATH_ENV, bop_root, model_ids, scene_ids
-from dltpose.cli import note, run_cli
+from dltpose.bop.layout import BOP_PATH_ENV, bop_root, model_ids, models_info_path, scene_ids
+from dltpose import runs
+from dltpose.cli import add_device_argument, note, run_cli
 from dltpose.datasets import BOP_DATASETS_PAGE
 from dltpose.errors import DatasetNotFoundError, DltposeError
 from pipelines.engine.graph import Context, Plan, Stage, lock_run_dir, run_stages
@@ -74,7 +75,7 @@ def check_bop_root(root: Path | None, dataset: str, split: str, targets: Path | 
     models = d / "models"
     if not model_ids(models):
         problems.append((f"no models in {models} (obj_OBJID.ply)", archive(dataset, "models")))
-    elif not (models / "models_info.json").is_file():
+    elif not models_info_path(models).is_file():
         problems.append((f"{models / 'models_info.json'} not found", archive(dataset, "models")))
     if not ((d / split).is_dir() and scene_ids(d / split)):
         problems.append((f"no scenes in {d / split}", archive(dataset, "split", split)))
@@ -92,7 +93,7 @@ def check_bop_root(root: Path | None, dataset: str, split: str, targets: Path | 
 
 def check_run(run: Path, dataset: str, oracle_masks: bool) -> None:
     """Check that ``run`` holds trained networks (and a detector unless ``oracle_masks``)."""
-    if not any((run / "models").glob("*/model.json")):
+    if not runs.trained_model_dirs(run):
         raise DatasetNotFoundError(f"{run}: no trained networks (models/NAME/model.json); train them first with "
                                    f"python -m pipelines.train_from_synthetic --dataset {dataset} --out {run}")
     cfg_path = run / "config.yaml"
@@ -100,7 +101,7 @@ def check_run(run: Path, dataset: str, oracle_masks: bool) -> None:
         trained = (yaml.safe_load(cfg_path.read_text(encoding="utf-8")) or {}).get("dataset")
         if trained and trained != dataset:
             raise DltposeError(f"{run} was trained on {trained!r}, not {dataset!r}")
-    if not oracle_masks and not any((run / "detector" / n).is_file() for n in ("best.pt", "last.pt")):
+    if not oracle_masks and not runs.best_or_last(runs.detector_dir(run)).is_file():
         raise DatasetNotFoundError(f"{run}: no detector (detector/best.pt; the run used oracle masks): pass "
                                    "--oracle-masks to use the test set's ground-truth masks, or train one with "
                                    f"python -m pipelines.train_from_synthetic --out {run} infer.oracle_masks=false")
@@ -108,14 +109,14 @@ def check_run(run: Path, dataset: str, oracle_masks: bool) -> None:
 
 def _fingerprint(run: Path) -> list:
     """Size and modification time of the run's checkpoints (what inference loads)."""
-    files = sorted([*(run / "models").glob("*/*.pt"), *(run / "models").glob("*/model.json"),
-                    *(run / "detector").glob("*.pt")])
+    files = sorted([*runs.models_dir(run).glob("*/*.pt"), *runs.models_dir(run).glob(f"*/{runs.MODEL_CARD}"),
+                    *runs.detector_dir(run).glob("*.pt")])
     return [[str(p.relative_to(run)), p.stat().st_size, p.stat().st_mtime_ns] for p in files]
 
 
 def _infer_plan(ctx: Context) -> Plan:
     c = ctx.cfg
-    run_det = Path(c["run"]) / "detector"
+    run_det = runs.detector_dir(c["run"])
     detector = None if c["oracle_masks"] else detector_checkpoint(run_det, str(run_det))
     return infer_plan(c["run"], c["bop_path"], c["dataset"], c["split"], c["device"], detector=detector,
                       targets=c["targets"], max_images=c["max_images"], points=c["points"], overlays=c["overlays"])
@@ -155,7 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--oracle-masks", action="store_true", help="ground-truth visible masks instead of the run's detector")
     ap.add_argument("--max-images", type=int, help="process at most this many images (quick checks)")
     ap.add_argument("--workers", type=int, default=1, help="worker processes of dltpose.eval")
-    ap.add_argument("--device", default="auto", choices=("auto", "cpu", "cuda"))
+    add_device_argument(ap)
     ap.add_argument("--no-points", action="store_true", help="do not save per-instance surface points")
     ap.add_argument("--no-overlays", action="store_true", help="do not draw pose overlays")
     ap.add_argument("--out", type=Path, help="output folder (default RUN/bop_eval/DATASET-SPLIT)")

@@ -30,11 +30,14 @@ import shutil
 from pathlib import Path
 from typing import Any, Mapping
 
+from dltpose.bop.layout import models_info_path
+from dltpose import runs
 from pipelines.config import hashed_section
 from pipelines.engine.graph import Context, Plan, Stage, Step
 from pipelines.engine.runner import RunLog
 
-ASSETS, DATA, DATA_TEST = "assets", "data", "data_test"
+ASSETS, DATA, DATA_TEST = "assets", "data", "data_test"      # the pipeline's own folders in RUN_DIR
+MODELS, DETECTOR = runs.MODELS, runs.DETECTOR               # dltpose's run layout (dltpose.runs)
 TRAIN_SPLIT, TEST_SPLIT = "train_pbr", "test"
 METHOD = "dltpose"
 BLENDER_ONLY = ("samples", "denoise")
@@ -59,7 +62,7 @@ def source_files(cfg: Mapping[str, Any]) -> dict[str, Path]:
     src = _source(cfg)
     pre = src.preset
     out = {f"{pre.models_dir}/{src.model_path(o).name}": src.model_path(o) for o in src.obj_ids}
-    info = src.models_dir / "models_info.json"
+    info = models_info_path(src.models_dir)
     if info.is_file():
         out[f"{pre.models_dir}/models_info.json"] = info
     if src.dataset_dir is not None:
@@ -88,7 +91,7 @@ def _needs_symmetries(cfg: Mapping[str, Any]) -> bool:
     if mode != "auto":
         return mode == "detect"
     src = _source(cfg)
-    recorded = (src.models_dir / "models_info.json").is_file()
+    recorded = models_info_path(src.models_dir).is_file()
     return not recorded or not any(info.is_symmetric for info in src.models_info.values())
 
 
@@ -164,16 +167,16 @@ def _detector_plan(ctx: Context) -> Plan:
                   "--epochs", c["epochs"], "--batch-size", c["batch_size"], "--optimizer", c["optimizer"],
                   "--min-size", c["min_size"], "--max-size", c["max_size"], "--rois-per-image", c["rois_per_image"],
                   "--box-head-dim", c["box_head_dim"], "--val-fraction", c["val_fraction"], "--seed", c["seed"],
-                  "--workers", c["workers"], "--out", "detector"]
+                  "--workers", c["workers"], "--out", DETECTOR]
     _optional(args, "--lr", c["lr"])
     _optional(args, "--max-steps", c["max_steps"])
     _optional(args, "--pretrained-backbone", c["pretrained_backbone"])
     if ctx.cfg["device"] != "auto":
         args += ["--device", ctx.cfg["device"]]
-    if ctx.resume and ctx.path("detector/last.pt").is_file():
+    last = str(runs.last_checkpoint(DETECTOR))
+    if ctx.resume and ctx.path(last).is_file():
         args.append("--resume")
-    return Plan([Step("dltpose.detector.train", tuple(str(a) for a in args))],
-                {"checkpoint": "detector/last.pt"}, ["detector"])
+    return Plan([Step("dltpose.detector.train", tuple(str(a) for a in args))], {"checkpoint": last}, [DETECTOR])
 
 
 def _train_plan(ctx: Context) -> Plan:
@@ -200,14 +203,14 @@ def _train_plan(ctx: Context) -> Plan:
                                               "-m", "dltpose.train", *args))
     else:
         step = Step("dltpose.train", tuple(args))
-    return Plan([step], {"models": "models"}, ["models"])
+    return Plan([step], {"models": MODELS}, [MODELS])
 
 
 # --- inference, evaluation, report --------------------------------------------------------------
 
 def detector_checkpoint(folder: Path, shown_as: str) -> str:
     """``SHOWN_AS/best.pt`` when ``folder`` holds it, else ``SHOWN_AS/last.pt``."""
-    return f"{shown_as}/{'best.pt' if (Path(folder) / 'best.pt').is_file() else 'last.pt'}"
+    return str(Path(shown_as) / runs.best_or_last(folder).name)
 
 
 def infer_plan(run: str, data: str, dataset: str, split: str, device: str, *, detector: str | None,
@@ -216,7 +219,7 @@ def infer_plan(run: str, data: str, dataset: str, split: str, device: str, *, de
     """``dltpose.infer`` with and without ICP on ``data/dataset/split`` into ``results/`` (paths
     relative to the stage's run folder); ``detector`` None means oracle masks. Shared by the
     pipeline and :mod:`pipelines.evaluate_bop`."""
-    csv = f"results/{results_csv(dataset, split=split)}"
+    csv = str(runs.results_dir(".") / results_csv(dataset, split=split))
     args: list = ["--run", run, "--data", data, "--dataset", dataset, "--split", split, "--also-without-icp"]
     _optional(args, "--seed", seed)
     args += ["--device", device]
@@ -228,29 +231,31 @@ def infer_plan(run: str, data: str, dataset: str, split: str, device: str, *, de
         _optional(args, "--score-thresh", score_thresh)
     _optional(args, "--max-images", max_images)
     if points:
-        args += ["--points", "points"]
+        args += ["--points", runs.POINTS]
     if overlays:
-        args += ["--overlays", "overlays"]
+        args += ["--overlays", runs.OVERLAYS]
     args += ["--out", csv]
     return Plan([Step("dltpose.infer", tuple(str(a) for a in args))],
-                {"results": csv, "results_noicp": f"results/{results_csv(dataset, False, split)}"},
-                ["results", "points", "overlays"])
+                {"results": csv, "results_noicp": str(runs.results_dir(".") / results_csv(dataset, False, split))},
+                [runs.RESULTS, runs.POINTS, runs.OVERLAYS])
 
 
 def evaluate_plan(dataset: str, bop_path: str, split: str, workers: int, targets: str | None = None) -> Plan:
     """``dltpose.eval`` of both CSVs of :func:`infer_plan` into ``eval/`` and ``eval_noicp/``."""
     steps = []
-    for icp, out in ((True, "eval"), (False, "eval_noicp")):
-        args = ["--results", f"results/{results_csv(dataset, icp, split)}", "--bop-path", bop_path,
-                "--dataset", dataset, "--split", split, "--workers", str(workers), "--out", out]
+    for icp in (True, False):
+        args = ["--results", str(runs.results_dir(".") / results_csv(dataset, icp, split)), "--bop-path", bop_path,
+                "--dataset", dataset, "--split", split, "--workers", str(workers), "--out", str(runs.eval_dir(".", icp))]
         _optional(args, "--targets", targets or None)
         steps.append(Step("dltpose.eval", tuple(args)))
-    return Plan(steps, {"scores": "eval/scores.json", "scores_noicp": "eval_noicp/scores.json"}, ["eval", "eval_noicp"])
+    return Plan(steps, {"scores": str(runs.scores_path(runs.eval_dir(".", True))),
+                        "scores_noicp": str(runs.scores_path(runs.eval_dir(".", False)))},
+                [runs.EVAL, runs.EVAL_NOICP])
 
 
 def _infer_plan(ctx: Context) -> Plan:
     c = ctx.cfg["infer"]
-    detector = None if c["oracle_masks"] else detector_checkpoint(ctx.path("detector"), "detector")
+    detector = None if c["oracle_masks"] else detector_checkpoint(ctx.path(DETECTOR), DETECTOR)
     return infer_plan(".", DATA_TEST, ctx.cfg["dataset"], TEST_SPLIT, ctx.cfg["device"], detector=detector,
                       score_thresh=c["score_thresh"], max_images=c["max_images"], points=c["points"],
                       overlays=c["overlays"], seed=c["seed"])

@@ -38,6 +38,11 @@ def model_path(models_dir: str | Path, obj_id: int) -> Path:
     return Path(models_dir) / model_filename(obj_id)
 
 
+def models_info_path(models_dir: str | Path) -> Path:
+    """``models_info.json`` of a models folder."""
+    return Path(models_dir) / "models_info.json"
+
+
 def model_ids(models_dir: str | Path) -> list[int]:
     """Object ids of the ``obj_OBJID.ply`` files in a folder, sorted."""
     d = Path(models_dir)

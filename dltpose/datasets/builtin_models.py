@@ -23,6 +23,7 @@ from typing import Sequence
 
 import numpy as np
 
+from dltpose.bop.layout import models_info_path
 from dltpose.assets import ICBIN_MODELS_DIR
 from dltpose.bop.models_info import ContinuousSymmetry, save_models_info
 from dltpose.bop.ply import Mesh, write_ply
@@ -209,7 +210,7 @@ def write_icbin_models(out_dir: str | Path = ICBIN_MODELS_DIR) -> Path:
     write_ply(out_dir / "obj_000002.ply", carton, comments=[note.format(2, "juice carton")])
     info = {1: compute_model_info(cup), 2: compute_model_info(carton)}
     info[1].symmetries_continuous = [ContinuousSymmetry(np.array([0.0, 0.0, 1.0]), np.zeros(3))]
-    save_models_info(out_dir / "models_info.json", info)
+    save_models_info(models_info_path(out_dir), info)
     return out_dir
 
 

@@ -20,7 +20,7 @@ from typing import Sequence
 
 import numpy as np
 
-from dltpose.bop.layout import model_ids, model_path
+from dltpose.bop.layout import model_ids, model_path, models_info_path
 from dltpose.bop.models import load_model
 from dltpose.bop.models_info import ModelInfo, load_models_info, save_models_info
 from dltpose.bop.ply import Mesh
@@ -89,7 +89,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise DltposeError("--symmetry-tol and --symmetry-peak-tol only apply with --symmetries")
     options = {k: v for k, v in (("tol", args.symmetry_tol), ("peak_tol", args.symmetry_peak_tol)) if v is not None}
     infos = compute_models_info(args.models, symmetries=args.symmetries, symmetry_options=options)
-    out = args.out or args.models / "models_info.json"
+    out = args.out or models_info_path(args.models)
     if out.exists() and not args.symmetries:
         # Keep symmetries that the existing file records (e.g. BOP's published ones).
         try:

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dltpose.bop.camera import load_camera
-from dltpose.bop.layout import BOP_PATH_ENV, bop_root, model_ids, model_path
+from dltpose.bop.layout import BOP_PATH_ENV, bop_root, model_ids, model_path, models_info_path
 from dltpose.bop.models_info import ModelInfo, load_models_info
 from dltpose.cli import note
 from dltpose.errors import DatasetNotFoundError
@@ -58,7 +58,7 @@ def _download_hint(name: str) -> str:
 
 
 def _models_info(models_dir: Path) -> dict[int, ModelInfo]:
-    path = models_dir / "models_info.json"
+    path = models_info_path(models_dir)
     if path.is_file():
         return load_models_info(path)
     note(f"{path} not found: computing diameters and bounding boxes from the models "
@@ -97,7 +97,7 @@ def open_dataset(name: str, bop_path: str | Path | None = None) -> DatasetSource
             _noticed.add(name)
             note(f"{preset.title.split(' (')[0]}: no BOP root given, so using the built-in stand-in models in "
                  f"{preset.builtin_models}; for the real ones, {_download_hint(name)}")
-        infos = load_models_info(preset.builtin_models / "models_info.json")
+        infos = load_models_info(models_info_path(preset.builtin_models))
         _check_models(preset, preset.builtin_models, infos)
         return DatasetSource(preset, None, preset.builtin_models, infos, builtin=True)
 

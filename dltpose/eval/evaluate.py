@@ -76,14 +76,14 @@ class Evaluation:
 def models_folder(dataset_dir: Path) -> Path:
     """``models_eval`` when the dataset has it (BOP's evaluation meshes), else ``models``."""
     d = dataset_dir / "models_eval"
-    return d if (d / "models_info.json").is_file() or any(d.glob("obj_*.ply")) else dataset_dir / "models"
+    return d if layout.models_info_path(d).is_file() or any(d.glob("obj_*.ply")) else dataset_dir / "models"
 
 
 def load_object_models(models_dir: Path, infos: dict[int, ModelInfo], obj_ids: Iterable[int]) -> dict[int, ObjectModel]:
     out = {}
     for obj_id in sorted(set(obj_ids)):
         if obj_id not in infos:
-            raise BopFormatError(models_dir / "models_info.json", f"'{obj_id}'", "no entry for an object that is evaluated")
+            raise BopFormatError(layout.models_info_path(models_dir), f"'{obj_id}'", "no entry for an object that is evaluated")
         mesh = load_model(layout.model_path(models_dir, obj_id))
         out[obj_id] = ObjectModel(np.asarray(mesh.vertices, dtype=np.float64), E.symmetry_transforms(infos[obj_id]),
                                   float(infos[obj_id].diameter_mm), DepthRenderer(mesh.vertices, mesh.faces))
@@ -192,7 +192,7 @@ def evaluate(results_path: str | Path, dataset_dir: str | Path, split: str = "te
         raise DatasetNotFoundError(f"{split_dir} not found: expected the split {split!r} of {dataset_dir.name} "
                                    f"in the BOP layout (DATASET/SPLIT/SCENE_ID/...)")
     models_dir = models_folder(dataset_dir)
-    infos = load_models_info(models_dir / "models_info.json")
+    infos = load_models_info(layout.models_info_path(models_dir))
     estimates = load_results(results_path, known_obj_ids=infos.keys())
 
     if targets_path is None and split == "test" and (dataset_dir / TARGETS_FILE).is_file():

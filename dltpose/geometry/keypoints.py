@@ -41,7 +41,7 @@ from scipy.optimize import minimize
 from scipy.spatial import cKDTree
 
 from dltpose.bop.fileio import load_json, write_text_atomic
-from dltpose.bop.layout import keypoints_path, model_ids, model_path
+from dltpose.bop.layout import keypoints_path, model_ids, model_path, models_info_path
 from dltpose.bop.models import load_model
 from dltpose.bop.models_info import load_models_info
 from dltpose.bop.ply import Mesh
@@ -275,7 +275,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ids = model_ids(args.models)
     if not ids:
         raise BopFormatError(args.models, None, "no object models (obj_OBJID.ply) in this folder")
-    info_path = args.models / "models_info.json"
+    info_path = models_info_path(args.models)
     infos = load_models_info(info_path) if info_path.is_file() else {}
     print(f"{'obj_id':>6} {'method':<10} {'amplification (mm/mm)':>22}  file")
     for obj_id in ids:

@@ -97,8 +97,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     models = load_pose_models(args.run, device)
     models_dir = dataset_dir / "models"
     infos = {}                   # models_info: symmetries for ICP's starts and the surface-point frames
-    if (models_dir / "models_info.json").is_file():
-        infos = load_models_info(models_dir / "models_info.json")
+    if layout.models_info_path(models_dir).is_file():
+        infos = load_models_info(layout.models_info_path(models_dir))
     surfaces = load_surfaces(models_dir, sorted(models), seed=args.seed, infos=infos) if not args.no_icp else {}
     shown = load_surfaces(models_dir, sorted(models), seed=args.seed, infos=infos) if args.overlays and args.no_icp else surfaces
     detector = None

@@ -76,8 +76,8 @@ class SurfaceModel:
 def load_surfaces(models_dir: Path, obj_ids, seed: int = 0, infos: dict | None = None) -> dict[int, SurfaceModel]:
     """``{obj_id: SurfaceModel}`` from ``models_dir`` (BOP models, mm); ``infos`` the parsed
     models_info (symmetries decide the half-turns; None: read ``models_info.json`` when there)."""
-    if infos is None and (Path(models_dir) / "models_info.json").is_file():
-        infos = load_models_info(Path(models_dir) / "models_info.json")
+    if infos is None and layout.models_info_path(models_dir).is_file():
+        infos = load_models_info(layout.models_info_path(models_dir))
     out = {}
     for o in obj_ids:
         mesh = load_model(layout.model_path(models_dir, o))

@@ -100,7 +100,7 @@ def load_object_specs(dataset_dir: str | Path, obj_ids: Sequence[int] | None = N
     ``dataset_dir/models/models_info.json``), keypoints from ``keypoints_dir/obj_OBJID.json``
     (default ``dataset_dir/keypoints``). A missing object or keypoint file raises BopFormatError."""
     dataset_dir = Path(dataset_dir)
-    info_path = dataset_dir / "models" / "models_info.json"
+    info_path = layout.models_info_path(dataset_dir / "models")
     infos = load_models_info(info_path)
     kdir = Path(keypoints_dir) if keypoints_dir is not None else layout.keypoints_dir(dataset_dir)
     ids = sorted(infos) if obj_ids is None else sorted({int(i) for i in obj_ids})

@@ -11,7 +11,9 @@ from typing import Any, Iterator
 import numpy as np
 
 from dltpose.assets import PAPER_RESULTS as PAPER_RESULTS_FILE
+from dltpose import runs
 from dltpose.errors import DltposeError
+from dltpose.learn.model_card import ModelCard
 from pipelines.report.document import NOT_RECORDED
 
 PAPER_RESULTS = PAPER_RESULTS_FILE
@@ -179,19 +181,19 @@ def instance_points(files: list[Path]) -> Iterator[tuple[int, tuple[np.ndarray, 
 
 
 def model_dirs(run: Run) -> list[Path]:
-    """``TRAIN_DIR/models/NAME`` folders that hold a ``model.json``, sorted."""
-    return sorted(p.parent for p in (run.train_dir / "models").glob("*/model.json"))
+    """``TRAIN_DIR/models/NAME`` folders that hold a model card, sorted."""
+    return runs.trained_model_dirs(run.train_dir)
 
 
-def load_model_json(model_dir: Path) -> dict:
+def load_model_card(model_dir: Path) -> ModelCard:
     """``MODEL_DIR/model.json`` as written by ``dltpose.train``."""
-    return load_json(model_dir / "model.json")
+    return ModelCard.load(runs.model_card_path(model_dir))
 
 
 def training_history(model_dir: Path) -> tuple[list[dict] | None, str | None]:
     """(the per-epoch ``history`` saved in ``MODEL_DIR/last.pt``, None) or (None, why it is not
     available)."""
-    ck = model_dir / "last.pt"
+    ck = runs.last_checkpoint(model_dir)
     if not ck.is_file():
         return None, f"no {ck.name} in {model_dir}"
     try:

@@ -164,20 +164,19 @@ def _section_training(run: R.Run) -> Section:
     rows, blocks = [], []
     for d in dirs:
         try:
-            m = R.load_model_json(d)
+            m = R.load_model_card(d)
         except Exception as exc:
             blocks.append(not_available(f"{d.name}: {R.reason(exc)}"))
             continue
-        net = m.get("network") or {}
-        params = m.get("parameters")
-        name = str(m.get("name", d.name))
+        net = m.network
+        params = m.parameters
+        name = m.name or d.name
         history, why = R.training_history(d)
         vals = [float(h["val_loss"]) for h in history or [] if h.get("val_loss") is not None]
         secs = [float(h["seconds"]) for h in history or [] if h.get("seconds") is not None]
-        rows.append([name, str(m.get("dataset", NOT_RECORDED)), ", ".join(str(o) for o in m.get("obj_ids", [])),
+        rows.append([name, m.dataset or NOT_RECORDED, ", ".join(str(o) for o in m.obj_ids),
                      str(net.get("backbone", NOT_RECORDED)), str(net.get("n_keypoints", NOT_RECORDED)),
-                     str(m.get("crop_size", NOT_RECORDED)),
-                     f"{int(params):,}" if isinstance(params, (int, float)) else NOT_RECORDED,
+                     str(m.crop_size), f"{int(params):,}" if params else NOT_RECORDED,
                      str(len(history)) if history is not None else "not available",
                      f"{min(vals):.4f}" if vals else "not available",
                      fmt_seconds(sum(secs)) if secs else "not available"])
