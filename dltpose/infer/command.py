@@ -3,6 +3,12 @@
     python -m dltpose.infer --run RUN --data DIR_OR_BOP_ROOT --dataset icbin --split test
         [--targets FILE] [--oracle-masks] [--no-icp] [--also-without-icp] [--max-images N]
         [--points DIR] [--overlays DIR] [--device auto|cpu|cuda[:N]] --out RESULTS.csv
+    python -m dltpose.infer --oracle-radial --data DIR --dataset icbin --split test [--crop-size 128] ...
+
+``--oracle-radial`` replaces the network by the split's training targets (the radial maps of
+``gt/IMID.exr``, through the channel order, canonical pose and units training applies) with the
+ground-truth masks, and needs no trained run: the rest of the pose stage runs unchanged, so its
+scores are the pose stage's upper bound and a check that targets and pose stage agree.
 
 Per image: detections (the run's Mask R-CNN in ``RUN/detector``, or the ground-truth visible
 masks with ``--oracle-masks``) → per instance the square crop around its mask (nearest
@@ -48,7 +54,7 @@ from dltpose.detector.oracle import oracle_detections
 from dltpose.detector.predict import Detector
 from dltpose.errors import DatasetNotFoundError, DltposeError
 from dltpose.infer.estimate import STAGES, estimate_image
-from dltpose.infer.models import load_pose_models, load_surfaces
+from dltpose.infer.models import load_pose_models, load_surfaces, oracle_radial_models
 from dltpose.infer.outputs import draw_overlay, save_points
 
 
@@ -69,12 +75,18 @@ def image_list(split_dir: Path, targets_path: Path | None, dataset_dir: Path, sp
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m dltpose.infer", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--run", type=Path, required=True, help="run folder of dltpose.train (RUN/models, RUN/detector)")
+    ap.add_argument("--run", type=Path, help="run folder of dltpose.train (RUN/models, RUN/detector); not needed "
+                    "with --oracle-radial")
     ap.add_argument("--data", type=Path, required=True, help="BOP root or the folder given to datagen.render --out")
     ap.add_argument("--dataset", default="icbin")
     ap.add_argument("--split", default="test")
     ap.add_argument("--targets", type=Path, help="test_targets_bop19.json-style file naming the images")
     ap.add_argument("--oracle-masks", action="store_true", help="use the ground-truth visible masks instead of the detector")
+    ap.add_argument("--oracle-radial", action="store_true",
+                    help="radial maps from the split's gt/*.exr (the training targets) instead of a network: the pose "
+                         "stage's upper bound; implies --oracle-masks")
+    ap.add_argument("--crop-size", type=int, default=128,
+                    help="crop side (px) of the oracle radial maps (with --oracle-radial; default 128)")
     ap.add_argument("--detector", type=Path, help="detector checkpoint (default RUN/detector/best.pt)")
     ap.add_argument("--score-thresh", type=float, default=0.3, help="detector score threshold")
     ap.add_argument("--no-icp", action="store_true", help="skip ICP (RANSAC-Umeyama poses)")
@@ -86,6 +98,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, required=True, help="results CSV, named METHOD_DATASET-SPLIT.csv")
     args = ap.parse_args(argv)
+    if args.run is None and not args.oracle_radial:
+        ap.error("--run is required (or --oracle-radial, which needs no trained run)")
+    if args.oracle_radial and args.crop_size < 1:
+        ap.error("--crop-size must be >= 1")
+    args.oracle_masks = args.oracle_masks or args.oracle_radial
     method, _, _ = parse_results_filename(args.out)
 
     dataset_dir = args.data / args.dataset
@@ -94,7 +111,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise DatasetNotFoundError(f"{split_dir} not found: --data is a BOP root (or datagen.render's --out) holding "
                                    f"{args.dataset}/{args.split}/")
     device = choose_device(args.device)
-    models = load_pose_models(args.run, device)
+    if args.oracle_radial:
+        models = oracle_radial_models(dataset_dir, args.split, args.crop_size)
+    else:
+        models = load_pose_models(args.run, device)
     models_dir = dataset_dir / "models"
     infos = {}                   # models_info: symmetries for ICP's starts and the surface-point frames
     if layout.models_info_path(models_dir).is_file():
@@ -103,7 +123,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     shown = load_surfaces(models_dir, sorted(models), seed=args.seed, infos=infos) if args.overlays and args.no_icp else surfaces
     detector = None
     if not args.oracle_masks:
-        det_path = args.detector or runs.best_checkpoint(runs.detector_dir(args.run))
+        det_path = args.detector or runs.best_or_last(runs.detector_dir(args.run))
         if not det_path.is_file():
             raise DatasetNotFoundError(f"{det_path}: no detector checkpoint; train one with python -m dltpose.detector.train "
                                        f"--out {args.run / 'detector'}, or pass --oracle-masks")
@@ -138,7 +158,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             dets = detector.detect(rgb, score_thresh=args.score_thresh)
         t_det = time.perf_counter() - t_img
         poses, tm = estimate_image(rgb, depth, cam.K, dets, models, surfaces, device, use_icp=not args.no_icp,
-                                   seed=args.seed)
+                                   seed=args.seed, image=(sid, im))
         dt = time.perf_counter() - t_img
         tm["detect"] = t_det
         for k in STAGES:

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from dltpose.infer.models import PoseModel, SurfaceModel
+from dltpose.infer.models import OracleRadial, PoseModel, SurfaceModel
 from dltpose.infer.settings import (ICP_COARSE_POINTS, ICP_MAX_DIST_FRACTION, ICP_MAX_DIST_RANGE_MM, ICP_MAX_ITERATIONS,
                                     ICP_MAX_POINTS, ICP_TRIM_FRACTION, RANSAC_MAX_POINTS, RANSAC_THRESH_FRACTION,
                                     RANSAC_THRESH_RANGE_MM)
@@ -83,11 +83,13 @@ def pose_from_radial(radial_dm: np.ndarray, crop_mask: np.ndarray, cam_crop: np.
     return R, t, ratio, R0, t0_, ratio0, obj, cam, sel
 
 
-def estimate_image(rgb: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, detections: list, models: dict[int, PoseModel],
-                   surfaces: dict[int, SurfaceModel], device: torch.device, use_icp: bool = True,
-                   seed: int = 0) -> tuple[list[InstancePose], dict]:
+def estimate_image(rgb: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, detections: list,
+                   models: dict[int, PoseModel | OracleRadial], surfaces: dict[int, SurfaceModel], device: torch.device,
+                   use_icp: bool = True, seed: int = 0, image: tuple[int, int] | None = None
+                   ) -> tuple[list[InstancePose], dict]:
     """Poses of one image's detections (obj_id, score, mask (H, W) bool); returns them and the
-    seconds per stage (network, dlt, ransac, icp)."""
+    seconds per stage (network, dlt, ransac, icp). ``image`` (scene_id, im_id) is what an
+    :class:`~dltpose.infer.models.OracleRadial` reads its targets from."""
     timings = dict.fromkeys(STAGES, 0.0)
     H, W = depth_mm.shape
     by_model: dict[str, list] = {}
@@ -104,10 +106,7 @@ def estimate_image(rgb: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, detecti
             inputs.append(make_input(rgb, depth_mm, d.mask, info))
             masks.append(apply_crop(d.mask, info, fill=False) & (apply_crop(depth_mm, info) > 0))
         t0 = time.perf_counter()
-        with torch.no_grad():
-            x = torch.from_numpy(np.stack(inputs)).to(device)
-            idx = torch.tensor([pm.obj_index(d.obj_id) for d in dets], device=device) if len(pm.obj_ids) > 1 else None
-            radial = pm.net(x, idx)["radial"].float().cpu().numpy()
+        radial = pm.predict(np.stack(inputs), dets, infos, image, device)
         timings["network"] += time.perf_counter() - t0
         for k, d in enumerate(dets):
             cam_crop = backproject_crop(apply_crop(depth_mm, infos[k]), infos[k], K)

@@ -13,13 +13,14 @@ from dltpose import runs
 from dltpose.bop import layout
 from dltpose.bop.models import load_model
 from dltpose.bop.models_info import load_models_info
-from dltpose.errors import DatasetNotFoundError
+from dltpose.errors import DatasetNotFoundError, DltposeError
 from dltpose.geometry.shape import sample_surface
 from dltpose.infer.settings import (GRID_VOXEL_RANGE_MM, GRID_VOXELS_PER_DIAGONAL, ICP_HALF_TURNS, ICP_MAX_DIST_RANGE_MM,
                                     SURFACE_SAMPLES)
 from dltpose.learn.checkpoint import load_checkpoint
 from dltpose.learn.model_card import ModelCard
 from dltpose.learn.network import build_network
+from dltpose.learn.samples import InstanceDataset
 from dltpose.pose.icp_starts import half_turns
 from dltpose.pose.nearest_grid import NearestGrid
 
@@ -38,6 +39,55 @@ class PoseModel:
 
     def obj_index(self, obj_id: int) -> int:
         return self.obj_ids.index(obj_id)
+
+    def predict(self, inputs: np.ndarray, detections: list, crops: list, image: tuple[int, int] | None,
+                device: torch.device) -> np.ndarray:
+        """(B, N_k, S, S) float32 radial maps (dm) of B instances of one image: ``inputs`` (B, 4, S,
+        S) the network inputs of :func:`dltpose.learn.crop.make_input`, ``detections`` and
+        ``crops`` (:class:`~dltpose.learn.crop.CropInfo`) one per instance; ``image`` (scene_id,
+        im_id) is not needed by a network."""
+        with torch.no_grad():
+            x = torch.from_numpy(inputs).to(device)
+            idx = (torch.tensor([self.obj_index(d.obj_id) for d in detections], device=device)
+                   if len(self.obj_ids) > 1 else None)
+            return self.net(x, idx)["radial"].float().cpu().numpy()
+
+
+@dataclass
+class OracleRadial:
+    """The radial maps a perfect network would output: each instance's training target, read from
+    the split's ``gt/IMID.exr`` through :meth:`dltpose.learn.samples.InstanceDataset.radial_target`
+    (the same channel order, canonical pose and units as training). Needs ground-truth detections
+    (their ``gt_id``) and the image they come from. Same interface as :class:`PoseModel`."""
+    name: str
+    targets: InstanceDataset
+    obj_ids: list[int]
+    crop_size: int
+    pad: float
+    keypoints_mm: dict[int, np.ndarray]
+    diameter_mm: dict[int, float]
+
+    def obj_index(self, obj_id: int) -> int:
+        return self.obj_ids.index(obj_id)
+
+    def predict(self, inputs: np.ndarray, detections: list, crops: list, image: tuple[int, int] | None,
+                device: torch.device) -> np.ndarray:
+        if image is None or any(getattr(d, "gt_id", None) is None for d in detections):
+            raise DltposeError("oracle radial maps need ground-truth detections (--oracle-masks) and the image id")
+        return np.stack([self.targets.radial_target(image[0], image[1], d.gt_id, c)
+                         for d, c in zip(detections, crops)])
+
+
+def oracle_radial_models(dataset_dir: Path, split: str, crop_size: int, pad: float = 1.2,
+                         min_visib: float = 0.1) -> dict[int, OracleRadial]:
+    """``{obj_id: OracleRadial}`` for every object of ``DATASET/models/models_info.json``, keypoints
+    from ``DATASET/keypoints`` (those the EXR's radial channels refer to)."""
+    targets = InstanceDataset(dataset_dir, split, crop_size=crop_size, pad=pad, min_visib=min_visib, augment=None,
+                              cache_frames=2)
+    model = OracleRadial("oracle-radial", targets, list(targets.obj_ids), int(crop_size), float(pad),
+                         {o: s.keypoints for o, s in targets.specs.items()},
+                         {o: s.info.diameter_mm for o, s in targets.specs.items()})
+    return {o: model for o in model.obj_ids}
 
 
 def load_pose_models(run: Path, device: torch.device) -> dict[int, PoseModel]:

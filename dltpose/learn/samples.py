@@ -268,6 +268,7 @@ class InstanceDataset(Dataset):
         if not idx.refs:
             raise DltposeError(f"{self.split_dir}: no instances of objects {self.obj_ids} with visib_fract >= {min_visib}")
         self.refs, self._R, self._t, self._cameras = idx.refs, idx.R, idx.t_mm, idx.cameras
+        self._by_key = {(r.scene_id, r.im_id, r.gt_id): i for i, r in enumerate(self.refs)}
         self.augmenter = None if augment is None else Augmenter(augment)
         self.cache_frames = int(cache_frames)
         self._cache: OrderedDict[tuple[int, int], Frame] = OrderedDict()
@@ -332,17 +333,46 @@ class InstanceDataset(Dataset):
         nocs[tmask] = gtmaps.nocs(pts, spec.info)
         return radial, nocs
 
+    def _visible(self, f: Frame, ref: InstanceRef) -> np.ndarray:
+        """(H, W) bool: the instance's visible pixels in the EXR (what mask_visib holds)."""
+        visib = f.gt.instance == ref.gt_id + 1
+        if not visib.any():
+            exr = layout.gt_exr_path(layout.scene_dir(self.split_dir, ref.scene_id), ref.im_id)
+            raise BopFormatError(exr, "channel 'instance'", f"no pixel of instance {ref.gt_id} (value "
+                                 f"{ref.gt_id + 1}), but scene_gt_info.json gives it visib_fract {ref.visib_fract}")
+        return visib
+
+    def _targets(self, index: int, f: Frame, info: CropInfo, visib: np.ndarray):
+        """The dense targets of sample ``index`` on crop ``info``: (target mask (S, S) bool,
+        radial (S, S, N_k) mm in the channel order, NOCS (S, S, 3), the order ``perm``, and the
+        target pose R_t, t_t). One code path for training and for :meth:`radial_target`."""
+        ref = self.refs[index]
+        K = self._cameras[(ref.scene_id, ref.im_id)][0]
+        tmask = apply_crop(visib, info, fill=False) & (apply_crop(f.gt.depth_mm, info) > 0)
+        spec = self.specs[ref.obj_id]
+        R_t, t_t = spec.target_pose(self._R[index], self._t[index])
+        perm = spec.channel_order(R_t, t_t)
+        radial, nocs = self._targets_mm(f, ref, info, tmask, K, R_t, t_t)
+        return tmask, radial[..., perm], nocs, perm, R_t, t_t
+
+    def radial_target(self, scene_id: int, im_id: int, gt_id: int, info: CropInfo) -> np.ndarray:
+        """(N_k, S, S) float32 radial target in dm of instance ``gt_id`` on the crop ``info``, exactly
+        as training would ask the network for it (channel order, canonical pose, units), 0 off the
+        target mask: the oracle network of ``dltpose.infer --oracle-radial``. An instance this
+        dataset does not index (another object, or below ``min_visib``) raises KeyError."""
+        index = self._by_key[(int(scene_id), int(im_id), int(gt_id))]
+        ref = self.refs[index]
+        f = self.frame(ref.scene_id, ref.im_id)
+        _, radial, _, _, _, _ = self._targets(index, f, info, self._visible(f, ref))
+        return np.ascontiguousarray(np.moveaxis(radial, -1, 0), dtype=np.float32) / np.float32(RADIAL_UNIT_MM)
+
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         ref = self.refs[index]
         f = self.frame(ref.scene_id, ref.im_id)
         K = self._cameras[(ref.scene_id, ref.im_id)][0]
         R, t = self._R[index], self._t[index]
         H, W = f.rgb.shape[:2]
-        visib = f.gt.instance == ref.gt_id + 1
-        if not visib.any():
-            exr = layout.gt_exr_path(layout.scene_dir(self.split_dir, ref.scene_id), ref.im_id)
-            raise BopFormatError(exr, "channel 'instance'", f"no pixel of instance {ref.gt_id} (value "
-                                 f"{ref.gt_id + 1}), but scene_gt_info.json gives it visib_fract {ref.visib_fract}")
+        visib = self._visible(f, ref)
         box = crop_box(visib, self.pad)
         rng = None
         if self.augmenter is not None:
@@ -353,15 +383,9 @@ class InstanceDataset(Dataset):
         rgb = apply_crop(f.rgb, info).astype(np.float32) / np.float32(255.0)
         depth = apply_crop(f.depth_mm, info)
         in_mask = apply_crop(visib, info, fill=False)
-        tmask = in_mask & (apply_crop(f.gt.depth_mm, info) > 0)
+        tmask, radial, nocs, perm, R_t, t_t = self._targets(index, f, info, visib)
         if rng is not None:
             rgb, depth, in_mask = self.augmenter(rgb, depth, in_mask, rng)
-
-        spec = self.specs[ref.obj_id]
-        R_t, t_t = spec.target_pose(R, t)
-        perm = spec.channel_order(R_t, t_t)
-        radial, nocs = self._targets_mm(f, ref, info, tmask, K, R_t, t_t)
-        radial = radial[..., perm]
 
         def chw(a: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(np.moveaxis(a, -1, 0), dtype=np.float32))
