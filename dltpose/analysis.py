@@ -15,7 +15,7 @@ import numpy as np
 
 from dltpose.bop.fileio import atomic_path
 from dltpose.pose import ransac_umeyama
-from dltpose.eval.deprecated import mspd, mssd
+from dltpose.eval.errors import mspd, mssd
 
 PERCENTILES = (10, 25, 50, 75, 100)
 
@@ -83,7 +83,7 @@ def noise_sweep(model_pts: np.ndarray, R: np.ndarray, t_mm: np.ndarray, K: np.nd
             noisy = P + rng.normal(size=P.shape) * sigma
             res = ransac_umeyama(noisy, cam, inlier_thresh_mm=max(3.0 * sigma * np.sqrt(3), 1.0), seed=seed + k)
             e3.append(mssd(res.R, res.t, R, t_mm, ev, syms))
-            e2.append(mspd(res.R, res.t, R, t_mm, ev, K, syms))
+            e2.append(mspd(res.R, res.t, R, t_mm, K, ev, syms))
         rows.append({"sigma_mm": float(sigma), "mssd_mm": float(np.mean(e3)), "mspd_px": float(np.mean(e2))})
     return rows
 
@@ -114,7 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from dltpose.datasets import open_dataset
     from dltpose.pose.dlt import solve_dlt
     from dltpose.geometry.keypoints import make_keypoints
-    from dltpose.eval.deprecated import symmetry_transforms
+    from dltpose.eval.errors import symmetry_transforms
     from dltpose.geometry.shape import sample_surface
 
     ap = argparse.ArgumentParser(prog="python -m dltpose.analysis", description=main.__doc__.split(":")[0])

@@ -7,7 +7,7 @@ from conftest import random_rotations
 from dltpose.analysis import noise_sweep, percentile_table, plot_noise_sweep, plot_surface_error, surface_errors
 from dltpose.bop.models_info import ContinuousSymmetry, ModelInfo
 from dltpose.datasets.builtin_models import make_coffee_cup, make_juice_carton
-from dltpose.eval.deprecated import mspd, mssd, symmetry_transforms
+from dltpose.eval.errors import mspd, mssd, symmetry_transforms
 from dltpose.geometry.shape import sample_surface
 
 K = np.array([[1000.0, 0, 320], [0, 1000.0, 240], [0, 0, 1]])
@@ -24,9 +24,9 @@ def test_percentiles_by_hand():
 def test_mssd_mspd_by_hand():
     pts = np.array([[0, 0, 0], [50.0, 0, 0], [0, 50.0, 0]])
     R, t = np.eye(3), np.array([0, 0, 1000.0])
-    assert mssd(R, t, R, t, pts) == 0 and mspd(R, t, R, t, pts, K) == 0
+    assert mssd(R, t, R, t, pts) == 0 and mspd(R, t, R, t, K, pts) == 0
     assert np.isclose(mssd(R, t + [3, 4, 0], R, t, pts), 5.0)
-    assert np.isclose(mspd(R, t + [1, 0, 0], R, t, pts, K), 1.0)   # 1 mm at 1 m with f = 1000 px
+    assert np.isclose(mspd(R, t + [1, 0, 0], R, t, K, pts), 1.0)   # 1 mm at 1 m with f = 1000 px
 
 
 def test_symmetries_make_the_twin_pose_correct(rng):
@@ -40,7 +40,7 @@ def test_symmetries_make_the_twin_pose_correct(rng):
     Rz = syms[37][:3, :3]                                 # a rotation about the cup's axis
     assert mssd(R @ Rz, t, R, t, pts) > 10                # seen as wrong without symmetries
     assert mssd(R @ Rz, t, R, t, pts, syms) < 1e-6        # exactly right with them
-    assert mspd(R @ Rz, t, R, t, pts, K, syms) < 1e-6
+    assert mspd(R @ Rz, t, R, t, K, pts, syms) < 1e-6
 
 
 def test_noise_sweep_grows_with_sigma_and_plots(tmp_path, rng):

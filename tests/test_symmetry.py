@@ -180,10 +180,10 @@ def test_cylinder_is_continuous_about_its_axis_plus_a_perpendicular_flip(pose):
 
 
 def test_detected_symmetries_expand_as_bop_does_into_transforms_that_all_fit(pose):
-    """BOP's tools (here dltpose.eval.deprecated, as bop_toolkit) compose each discrete symmetry with
+    """BOP's tools (here dltpose.eval.errors, as bop_toolkit) compose each discrete symmetry with
     the rotations about each continuous axis: the single flip recorded for a cylinder then
     stands for all of its flips."""
-    from dltpose.eval.deprecated import symmetry_transforms
+    from dltpose.eval.errors import symmetry_transforms
 
     P, t = pose
     mesh = posed(Mesh(*cylinder(30.0, -40.0, 40.0, 256)), P, t)
