@@ -1,7 +1,10 @@
 """Shared fixtures. Real YCB-V scans live in ../shared/fixtures/ycbv beside the checkout."""
 from __future__ import annotations
 
+import hashlib
+import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -42,6 +45,74 @@ def run_module(*args: str, env: dict | None = None) -> subprocess.CompletedProce
     e.update(env or {})
     return subprocess.run([sys.executable, "-m", *args], cwd=REPO, capture_output=True, text=True, env=e,
                           timeout=300)
+
+
+# The shared tiny split: (split folder, seed), rendered in this order into one --out folder. The
+# training split comes first, so its seed also picks the keypoints that both splits' radial maps
+# use (the second render keeps the keypoints/ it finds).
+TINY_SPLIT_RENDERS = (("train_pbr", 4), ("test", 11))
+TINY_SPLIT_SCENES, TINY_SPLIT_FRAMES, TINY_SPLIT_SCALE = 2, 2, 0.25
+
+
+def _digests(root: Path) -> dict[str, str]:
+    """{relative path: sha256} of every file under ``root``."""
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="session")
+def tiny_split(tmp_path_factory) -> Path:
+    """The ``--out`` folder of a tiny IC-BIN render, made once per test session and shared, read-only,
+    by the tests of the learned half and the evaluation.
+
+    Contents (``python -m datagen.render --dataset icbin --renderer pyrender --image-scale 0.25
+    --scenes 2 --frames-per-scene 2``, images 160 x 120 px, built-in stand-in models 1 and 2)::
+
+        OUT/icbin/camera.json, models/ (obj_000001.ply, obj_000002.ply, models_info.json),
+                  keypoints/ (obj_000001.json, obj_000002.json: computed with seed 4)
+        OUT/icbin/train_pbr/000000, 000001   --seed 4, 2 frames each (rgb, depth, mask, mask_visib, gt EXR,
+                                             scene_gt*.json, scene_camera.json, scene_gt_coco.json)
+        OUT/icbin/test/000000, 000001        --seed 11, 2 frames each, same files
+
+    Tests must not write into it: one that edits, deletes or adds files copies what it needs into
+    its own ``tmp_path`` first (``shutil.copytree``). At the end of the session every file is
+    checked against its bytes after rendering, so a test that wrote into the folder fails."""
+    out = tmp_path_factory.mktemp("tiny_split")
+    for split, seed in TINY_SPLIT_RENDERS:
+        r = run_module("datagen.render", "--dataset", "icbin", "--renderer", "pyrender",
+                       "--scenes", str(TINY_SPLIT_SCENES), "--frames-per-scene", str(TINY_SPLIT_FRAMES),
+                       "--image-scale", str(TINY_SPLIT_SCALE), "--seed", str(seed), "--split", split,
+                       "--out", str(out))
+        assert r.returncode == 0, r.stderr[-2000:]
+    rendered = _digests(out)
+    yield out
+    now = _digests(out)
+    changed = sorted(k for k in rendered.keys() | now.keys() if rendered.get(k) != now.get(k))
+    assert not changed, f"tests wrote into the shared tiny split {out}: {changed[:20]}"
+
+
+def copy_frames(dataset_dir: Path, dst: Path, split: str, scene_id: int, im_ids: list[int]) -> Path:
+    """Copy ``dataset_dir`` (``OUT/DATASET``) to ``dst`` with only the frames ``im_ids`` of one scene
+    of ``split``: camera.json, models/, keypoints/, and that scene's image files and JSON files
+    (scene_gt, scene_gt_info, scene_camera, scene_gt_coco) cut down to those frames. Returns ``dst``."""
+    keep = {f"{i:06d}" for i in im_ids}
+    dst.mkdir(parents=True)
+    shutil.copy2(dataset_dir / "camera.json", dst / "camera.json")
+    for sub in ("models", "keypoints"):
+        shutil.copytree(dataset_dir / sub, dst / sub)
+    name = f"{scene_id:06d}"
+    src_scene, dst_scene = dataset_dir / split / name, dst / split / name
+    # Per-frame files are IMID.png / IMID.exr, masks IMID_GTID.png.
+    shutil.copytree(src_scene, dst_scene, ignore=lambda d, names: [
+        n for n in names if Path(d) != src_scene and n.split(".")[0].split("_")[0] not in keep])
+    for f in ("scene_gt.json", "scene_gt_info.json", "scene_camera.json"):
+        doc = json.loads((src_scene / f).read_text())
+        (dst_scene / f).write_text(json.dumps({k: v for k, v in doc.items() if int(k) in im_ids}))
+    coco = json.loads((src_scene / "scene_gt_coco.json").read_text())
+    coco["images"] = [im for im in coco["images"] if im["id"] in im_ids]
+    coco["annotations"] = [a for a in coco["annotations"] if a["image_id"] in im_ids]
+    (dst_scene / "scene_gt_coco.json").write_text(json.dumps(coco))
+    return dst
 
 
 def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:

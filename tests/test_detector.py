@@ -1,13 +1,14 @@
 """The detector: COCO targets, augmentation, Mask R-CNN builds, training CLI with exact resume,
 the NaN guard, oracle detections and checkpoint round trips.
 
-One tiny split (1 scene, 3 frames of 160 x 120 px) is rendered for the whole module; training
-runs use ResNet-18 at min_size 96 with a 128-wide box head and 64 sampled RoIs per image, one
-image per step, on one CPU thread (the test machine's two cores are shared: two OpenMP threads
-competing with other processes run ~5x slower than one)."""
+On the shared tiny split (conftest ``tiny_split``; its train_pbr: 2 scenes x 2 frames of 160 x
+120 px). Training runs use ResNet-18 at min_size 96 with a 128-wide box head and 64 sampled RoIs
+per image, one image per step, on one CPU thread (the test machine's two cores are shared: two
+OpenMP threads competing with other processes run ~5x slower than one)."""
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -41,17 +42,33 @@ def one_thread():
     torch.set_num_threads(n)
 
 
-@pytest.fixture(scope="module")
-def split_root(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("detsplit")
-    r = run_module("datagen.render", "--dataset", "icbin", "--renderer", "pyrender", "--scenes", "1",
-                   "--frames-per-scene", "3", "--image-scale", "0.25", "--seed", "3", "--out", str(out))
-    assert r.returncode == 0, r.stderr[-2000:]
-    return out
+@pytest.fixture
+def split_root(tiny_split) -> Path:
+    """The shared tiny split; read only (tests that edit files work on a copy)."""
+    return tiny_split
 
 
 def scene0(root: Path) -> Path:
     return layout.scene_dir(root / "icbin" / "train_pbr", 0)
+
+
+def scene_files(root: Path) -> dict[int, tuple[dict, dict]]:
+    """{scene_id: (scene_gt, scene_gt_info)} of every train_pbr scene."""
+    split = root / "icbin" / "train_pbr"
+    return {sid: (load_scene_gt(layout.scene_gt_path(layout.scene_dir(split, sid))),
+                  load_scene_gt_info(layout.scene_gt_info_path(layout.scene_dir(split, sid))))
+            for sid in layout.scene_ids(split)}
+
+
+def kept_gt_ids(infos: list, min_visib: float = 0.1) -> list[int]:
+    """Indices of an image's instances that have visible pixels and ``visib_fract >= min_visib``."""
+    return [g for g, i in enumerate(infos) if i.px_count_visib > 0 and i.visib_fract >= min_visib]
+
+
+def annotated_images(root: Path, min_visib: float = 0.1) -> list[tuple[int, int]]:
+    """(scene_id, im_id) of every train_pbr image with at least one kept instance, in order."""
+    return [(sid, im) for sid, (_, info) in sorted(scene_files(root).items()) for im in sorted(info)
+            if kept_gt_ids(info[im], min_visib)]
 
 
 def coco_of(scene: Path) -> dict:
@@ -68,20 +85,22 @@ def edge_box(xywh) -> list[float]:
 
 
 def test_targets_equal_the_coco_rle_and_mask_visib_pngs(split_root):
-    scene = scene0(split_root)
-    gt, info = load_scene_gt(layout.scene_gt_path(scene)), load_scene_gt_info(layout.scene_gt_info_path(scene))
-    coco = coco_of(scene)
+    files = scene_files(split_root)
     ds = CocoDetectionDataset(split_root / "icbin", "train_pbr")
     assert ds.obj_ids == [1, 2] and ds.labels == {1: 1, 2: 2}
-    assert len(ds) == 3 and ds.keys() == [(0, 0), (0, 1), (0, 2)]
+    keys = annotated_images(split_root)
+    assert ds.keys() == keys and len({s for s, _ in keys}) == 2        # both scenes, images without instances dropped
     n_checked = 0
     for k in range(len(ds)):
         image, t = ds[k]
-        im = t["im_id"]
+        sid, im = t["scene_id"], t["im_id"]
+        assert (sid, im) == keys[k]
+        scene = layout.scene_dir(split_root / "icbin" / "train_pbr", sid)
+        (gt, info), coco = files[sid], coco_of(scene)
         assert image.dtype == torch.float32 and image.shape == (3, 120, 160)
         rgb = read_rgb(layout.rgb_path(scene, im))
         assert torch.equal(image, torch.from_numpy(rgb.transpose(2, 0, 1).astype(np.float32) / 255.0))
-        expected = [g for g, i in enumerate(info[im]) if i.px_count_visib > 0 and i.visib_fract >= 0.1]
+        expected = kept_gt_ids(info[im])
         assert t["gt_ids"].tolist() == expected and len(expected) > 0
         assert t["masks"].dtype == torch.uint8 and t["masks"].shape == (len(expected), 120, 160)
         assert t["boxes"].dtype == torch.float32 and t["labels"].dtype == torch.int64
@@ -102,14 +121,15 @@ def test_targets_equal_the_coco_rle_and_mask_visib_pngs(split_root):
     assert only2.labels == {2: 1}
     for k in range(len(only2)):
         _, t = only2[k]
+        gt = files[t["scene_id"]][0]
         assert set(t["labels"].tolist()) == {1}
         assert all(gt[t["im_id"]][g].obj_id == 2 for g in t["gt_ids"].tolist())
     strict = CocoDetectionDataset(split_root / "icbin", "train_pbr", min_visib=0.6)
+    assert strict.keys() == annotated_images(split_root, 0.6)
     for k in range(len(strict)):
         _, t = strict[k]
-        im = t["im_id"]
-        assert t["gt_ids"].tolist() == [g for g, i in enumerate(info[im]) if i.px_count_visib > 0
-                                        and i.visib_fract >= 0.6]
+        info = files[t["scene_id"]][1]
+        assert t["gt_ids"].tolist() == kept_gt_ids(info[t["im_id"]], 0.6)
 
 
 def test_mask_box_is_pixel_edges():
@@ -150,7 +170,7 @@ def test_compressed_rle_strings_decode():
 
 
 def copy_scene(split_root: Path, tmp_path: Path) -> Path:
-    """A copy of the split (scene 0 only) whose COCO file the test may edit."""
+    """``TMP/icbin`` with a copy of the train_pbr split (only), whose COCO files the test may edit."""
     dst = tmp_path / "icbin"
     shutil.copytree(split_root / "icbin" / "train_pbr", dst / "train_pbr")
     return dst
@@ -167,9 +187,10 @@ def test_compressed_segmentations_ignored_annotations_and_empty_images(split_roo
             a["ignore"] = True                                     # image 1 is left without annotations
     layout.scene_gt_coco_path(scene).write_text(json.dumps(coco))
     ds = CocoDetectionDataset(ddir, "train_pbr")
-    assert ds.keys() == [(0, 0), (0, 2)]
-    for k, ref_k in ((0, 0), (1, 2)):
-        (_, t), (_, r) = ds[k], reference[ref_k]
+    assert (0, 1) in reference.keys()
+    assert ds.keys() == [key for key in reference.keys() if key != (0, 1)]
+    for k, key in enumerate(ds.keys()):
+        (_, t), (_, r) = ds[k], reference[reference.keys().index(key)]
         assert torch.equal(t["masks"], r["masks"]) and torch.equal(t["boxes"], r["boxes"])
 
     # Bad input names the file and the field.
@@ -337,14 +358,28 @@ def train_args(root: Path, out: Path, *extra: str) -> list[str]:
             "--workers", "0", "--seed", "7", "--val-fraction", "0.34", "--out", str(out), *extra]
 
 
+def train_val_counts(root: Path, val_fraction: float = 0.34) -> tuple[int, int]:
+    """(training, validation) image counts by the split rule: the last ``ceil(val_fraction *
+    n_scenes)`` scenes validate (of two or more scenes), counted over the annotated images."""
+    keys = annotated_images(root)
+    scenes = sorted({s for s, _ in keys})
+    assert len(scenes) >= 2
+    held = set(scenes[-math.ceil(val_fraction * len(scenes)):])
+    n_val = sum(s in held for s, _ in keys)
+    return len(keys) - n_val, n_val
+
+
 @pytest.fixture(scope="module")
-def uninterrupted(split_root, tmp_path_factory) -> Path:
-    """``python -m dltpose.detector.train``: 2 epochs of 2 steps (2 training images, 1 held out)."""
+def uninterrupted(tiny_split, tmp_path_factory) -> Path:
+    """``python -m dltpose.detector.train``: 2 epochs of 2 steps (2 training images, the last
+    scene's held out)."""
+    n_train, n_val = train_val_counts(tiny_split)
+    assert n_train == 2 and n_val > 0                # the step counts here and in the resume test assume it
     out = tmp_path_factory.mktemp("run") / "detector"
-    r = run_module("dltpose.detector.train", *train_args(split_root, out), env={"OMP_NUM_THREADS": "1"})
+    r = run_module("dltpose.detector.train", *train_args(tiny_split, out), env={"OMP_NUM_THREADS": "1"})
     assert r.returncode == 0, r.stderr[-3000:]
-    assert r.stdout.count("\n") == 1 and r.stdout.startswith("detector done: resnet18, 2 train / 1 val images, "
-                                                              "epoch 2/2, step 4")
+    assert r.stdout.count("\n") == 1 and r.stdout.startswith(
+        f"detector done: resnet18, {n_train} train / {n_val} val images, epoch 2/2, step 4")
     return out
 
 

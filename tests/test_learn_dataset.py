@@ -1,5 +1,5 @@
 """Training data: crops (hand-checked indices and intrinsics), the segmented input, augmentations,
-and the per-instance dataset on a tiny generated IC-BIN split, its targets recomputed
+and the per-instance dataset on the shared tiny generated IC-BIN split, its targets recomputed
 independently from the EXR depth, K and the GT pose."""
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import run_module
 from dltpose.learn import augment as aug
 from dltpose.geometry import dense_maps as gtmaps
 from dltpose.bop import layout
@@ -180,15 +179,24 @@ def test_augmenter_is_seeded_and_validates_its_config():
         aug.AugmentConfig.from_dict({"p_blur": 2.0})
 
 
-# --- the dataset on a tiny generated split --------------------------------------------------------
+# --- the dataset on the tiny generated split ------------------------------------------------------
 
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("learnsplit")
-    r = run_module("datagen.render", "--dataset", "icbin", "--renderer", "pyrender", "--scenes", "1",
-                   "--frames-per-scene", "2", "--image-scale", "0.25", "--seed", "3", "--out", str(out))
-    assert r.returncode == 0, r.stderr[-2000:]
-    return out / "icbin"
+@pytest.fixture
+def data(tiny_split) -> Path:
+    """``OUT/icbin`` of the shared tiny split (train_pbr: 2 scenes x 2 frames); read only."""
+    return tiny_split / "icbin"
+
+
+def visible_instances(data: Path, min_visib: float = 0.1) -> list[tuple[int, int, int, int]]:
+    """(scene_id, im_id, gt_id, obj_id) of every train_pbr instance with visible pixels and
+    ``visib_fract >= min_visib``, read from scene_gt(_info).json, in scene, image, gt order."""
+    out = []
+    for sid in layout.scene_ids(data / "train_pbr"):
+        scene = layout.scene_dir(data / "train_pbr", sid)
+        infos, gts = load_scene_gt_info(layout.scene_gt_info_path(scene)), load_scene_gt(layout.scene_gt_path(scene))
+        out += [(sid, im, g, gts[im][g].obj_id) for im in sorted(infos) for g, i in enumerate(infos[im])
+                if i.visib_fract >= min_visib and i.px_count_visib > 0]
+    return out
 
 
 class Truth:
@@ -235,11 +243,9 @@ def np_(t: torch.Tensor) -> np.ndarray:
 
 def test_index_follows_scene_gt_info(data):
     refs = index_instances(data, "train_pbr", min_visib=0.1)
-    infos = load_scene_gt_info(layout.scene_gt_info_path(layout.scene_dir(data / "train_pbr", 0)))
-    gts = load_scene_gt(layout.scene_gt_path(layout.scene_dir(data / "train_pbr", 0)))
-    expect = [(0, im, g, gts[im][g].obj_id) for im in sorted(infos) for g, i in enumerate(infos[im])
-              if i.visib_fract >= 0.1 and i.px_count_visib > 0]
+    expect = visible_instances(data)
     assert [(r.scene_id, r.im_id, r.gt_id, r.obj_id) for r in refs] == expect and len(expect) > 5
+    assert len({r[0] for r in expect}) == 2                   # both scenes are indexed
     assert {r.obj_id for r in index_instances(data, "train_pbr", [2])} == {2}
     assert len(index_instances(data, "train_pbr", min_visib=0.9)) < len(refs)
 
@@ -307,10 +313,12 @@ def test_cup_targets_do_not_depend_on_the_unseen_turn_about_its_axis(data, monke
         assert not np.allclose(np_(sa["R_gt"]), np_(sb["R_gt"]), atol=1e-3)
         assert np.allclose(np_(sa["radial"]), np_(sb["radial"]), atol=1e-4)
         assert np.allclose(np_(sa["nocs"]), np_(sb["nocs"]), atol=1e-5)
-    # the same turn with the continuous symmetry removed from models_info does change them
+    # the same turn with the continuous symmetry removed from models_info does change them (not
+    # for every instance: where the turn leaves the nearer-first channel order as it was, the maps
+    # read from the EXR stay the same)
     for ds in (a, b):
         monkeypatch.setattr(ds.specs[1].info, "symmetries_continuous", [])
-    assert not np.allclose(np_(a[0]["radial"]), np_(b[0]["radial"]), atol=1e-2)
+    assert any(not np.allclose(np_(a[i]["radial"]), np_(b[i]["radial"]), atol=1e-2) for i in range(len(a)))
 
 
 def test_discrete_symmetry_orders_pairs_nearer_first(data, monkeypatch):
@@ -416,16 +424,18 @@ def test_augmentation_is_reproducible_and_leaves_targets_exact(data):
 
 def test_default_dataloader_batches_and_grouped_sampler(data):
     ds = InstanceDataset(data, "train_pbr", crop_size=S, augment={}, cache_frames=1)
+    n_images = len({(s, im) for s, im, _, _ in visible_instances(data)})     # frames with an instance
+    assert n_images >= 2
     sampler = ImageGroupedSampler(ds, seed=4)
     order = list(sampler)
     assert sorted(order) == list(range(len(ds)))
     images = [(ds.refs[i].scene_id, ds.refs[i].im_id) for i in order]
-    assert len([k for j, k in enumerate(images) if j == 0 or k != images[j - 1]]) == 2   # contiguous per image
+    assert len([k for j, k in enumerate(images) if j == 0 or k != images[j - 1]]) == n_images  # contiguous per image
     sampler.set_epoch(1)
     assert list(sampler) != order
     loader = torch.utils.data.DataLoader(ds, batch_size=4, sampler=ImageGroupedSampler(ds, seed=4), num_workers=0)
     batches = list(loader)
-    assert ds.cache_stats["misses"] == 2 and ds.cache_stats["hits"] == len(ds) - 2
+    assert ds.cache_stats["misses"] == n_images and ds.cache_stats["hits"] == len(ds) - n_images
     b = batches[0]
     assert b["input"].shape == (4, 4, S, S) and b["radial"].shape == (4, 4, S, S) and b["K_crop"].shape == (4, 3, 3)
     assert b["obj_id"].dtype == torch.int64 and b["obj_id"].shape == (4,) and b["src_rows"].shape == (4, S)
@@ -436,12 +446,12 @@ def test_default_dataloader_batches_and_grouped_sampler(data):
     order = list(sampler)
     assert sorted(order) == list(range(len(ds)))
     images = [(mixed.refs[i].scene_id, mixed.refs[i].im_id) for i in order]
-    assert len([k for j, k in enumerate(images) if j == 0 or k != images[j - 1]]) > 2    # interleaved
+    assert len([k for j, k in enumerate(images) if j == 0 or k != images[j - 1]]) > n_images   # interleaved
     assert list(ImageGroupedSampler(mixed, seed=4, images_per_group=2)) == order         # seeded
     assert ImageGroupedSampler(ds, seed=4, images_per_group=1).__iter__().__next__() == list(ImageGroupedSampler(ds, seed=4))[0]
     for i in order:
         mixed[i]
-    assert mixed.cache_stats["misses"] == 2
+    assert mixed.cache_stats["misses"] == n_images
     with pytest.raises(DltposeError, match="images_per_group"):
         ImageGroupedSampler(ds, images_per_group=0)
 

@@ -1,7 +1,7 @@
-"""DLTPose training and inference on a tiny generated split: checkpoints and logs, resume equal
-to an uninterrupted run, the loss going down, the NaN guard, torchrun DDP on CPU (gloo), the
-pose stage recovering the ground truth from exact radial maps, and inference writing a BOP CSV
-that the evaluation scores."""
+"""DLTPose training and inference on the shared tiny generated split (conftest ``tiny_split``):
+checkpoints and logs, resume equal to an uninterrupted run, the loss going down, the NaN guard,
+torchrun DDP on CPU (gloo), the pose stage recovering the ground truth from exact radial maps, and
+inference writing a BOP CSV that the evaluation scores."""
 from __future__ import annotations
 
 import json
@@ -20,16 +20,11 @@ COMMON = ["--dataset", "icbin", "--backbone", "resnet18", "--decoder-width", "16
           "--crop-size", "64", "--obj-ids", "2"]
 
 
-@pytest.fixture(scope="module")
-def data(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("learn")
-    r = run_module("datagen.render", "--dataset", "icbin", "--renderer", "pyrender", "--scenes", "2",
-                   "--frames-per-scene", "2", "--image-scale", "0.25", "--seed", "4", "--out", str(out))
-    assert r.returncode == 0, r.stderr[-2000:]
-    r = run_module("datagen.render", "--dataset", "icbin", "--renderer", "pyrender", "--scenes", "1",
-                   "--frames-per-scene", "2", "--image-scale", "0.25", "--seed", "9", "--split", "test", "--out", str(out))
-    assert r.returncode == 0, r.stderr[-2000:]
-    return out
+@pytest.fixture
+def data(tiny_split) -> Path:
+    """The shared tiny split (train_pbr and test, 2 scenes x 2 frames each); read only: every run
+    writes into its own ``--out``."""
+    return tiny_split
 
 
 def train(data: Path, out: Path, *extra: str, env: dict | None = None):

@@ -13,7 +13,7 @@ import pytest
 import torch
 import yaml
 
-from conftest import run_module
+from conftest import copy_frames, run_module
 from dltpose.bop.images import write_rgb
 from dltpose.eval.scoring import MSPD_THS, MSSD_THS, VSD_TAUS, VSD_THS
 from pipelines.report import PAPER_RESULTS, fmt_score, recall_curves, write_report
@@ -47,13 +47,10 @@ def make_scores(dataset: str, icp: bool) -> dict:
 
 
 @pytest.fixture(scope="module")
-def frames(tmp_path_factory) -> Path:
-    """One tiny generated IC-BIN frame (OUT/icbin/train_pbr/000000/...)."""
-    out = tmp_path_factory.mktemp("frames")
-    r = run_module("datagen.render", "--dataset", "icbin", "--renderer", "pyrender", "--scenes", "1",
-                   "--frames-per-scene", "1", "--image-scale", "0.25", "--out", str(out))
-    assert r.returncode == 0, r.stderr
-    return out / "icbin"
+def frames(tiny_split, tmp_path_factory) -> Path:
+    """One generated IC-BIN frame (OUT/icbin/train_pbr/000000/..., frame 0): the first frame of
+    the shared tiny split, copied alone so that the report shows exactly one frame preview."""
+    return copy_frames(tiny_split / "icbin", tmp_path_factory.mktemp("frames") / "icbin", "train_pbr", 0, [0])
 
 
 def build_run(run: Path, frames: Path) -> Path:
@@ -67,9 +64,13 @@ def build_run(run: Path, frames: Path) -> Path:
              "outputs": {"dir": f"{name}_out"}}), encoding="utf-8")
     m = run / "models" / "radial_all"
     m.mkdir(parents=True)
+    kp = [[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 10.0, 0.0], [0.0, 0.0, 10.0]]
     (m / "model.json").write_text(json.dumps(
-        {"name": "radial_all", "dataset": "icbin", "obj_ids": [1, 2], "crop_size": 128, "parameters": 1234567,
-         "network": {"backbone": "resnet18", "n_keypoints": 4}}), encoding="utf-8")
+        {"kind": "dltpose-radialnet", "name": "radial_all", "dataset": "icbin", "obj_ids": [1, 2],
+         "network": {"backbone": "resnet18", "n_keypoints": 4}, "crop_size": 128, "pad": 1.2,
+         "objects": {"1": {"keypoints_mm": kp, "pairs": [], "symmetric": True, "diameter_mm": 100.0},
+                     "2": {"keypoints_mm": kp, "pairs": [], "symmetric": False, "diameter_mm": 150.0}},
+         "parameters": 1234567}), encoding="utf-8")
     hist = [{"epoch": e, "train_loss": 1.0 / e, "val_loss": 1.5 / e - 0.01, "lr": 1e-3, "step": 10 * e,
              "seconds": 5.0 * e} for e in (1, 2, 3)]
     torch.save({"history": hist}, m / "last.pt")
@@ -184,14 +185,20 @@ def test_broken_parts_do_not_stop_the_report(tmp_path):
     (run / "eval").mkdir(parents=True)
     (run / "eval" / "scores.json").write_text("{not json", encoding="utf-8")
     (run / "models" / "m").mkdir(parents=True)
-    (run / "models" / "m" / "model.json").write_text('{"name": "m"}', encoding="utf-8")
+    card = {"kind": "dltpose-radialnet", "name": "m", "dataset": "icbin", "obj_ids": [1], "network": {},
+            "crop_size": 64, "pad": 1.2, "objects": {"1": {"keypoints_mm": [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]],
+                                                           "diameter_mm": 50.0}}}
+    (run / "models" / "m" / "model.json").write_text(json.dumps(card), encoding="utf-8")
     (run / "models" / "m" / "last.pt").write_bytes(b"not a checkpoint")
+    (run / "models" / "n").mkdir(parents=True)
+    (run / "models" / "n" / "model.json").write_text('{"name": "n"}', encoding="utf-8")     # no 'kind'...
     (run / "points").mkdir()
     (run / "points" / "a.npz").write_bytes(b"garbage")
     page, md = write_report(run)
     m = md.read_text(encoding="utf-8")
     assert re.search(r"AR with ICP \| not available: .*scores\.json", m)
     assert "not available: training curves of m:" in m
+    assert re.search(r"not available: n: .*model\.json.*'kind'", m)
     assert m.split("## Surface-point accuracy (Fig. 5)")[1].lstrip().startswith("*not available:")
     assert page.is_file()
 
