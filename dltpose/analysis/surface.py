@@ -1,4 +1,4 @@
-"""Surface-accuracy analysis (the paper's Fig. 5 and Fig. S.1), with PNG plots.
+"""Surface-accuracy analysis on simulated noise (the paper's Fig. 5 and Fig. S.1), with PNG plots.
 
 * Fig. 5: sort the pixels of an object by the error between estimated and ground-truth object
   points (mm) and read the error at the 10/25/50/75/100th percentiles; count the points under 10 mm.
@@ -100,59 +100,3 @@ def plot_noise_sweep(rows: list[dict], path: str | Path, title: str = "Pose erro
     out = _save(fig, path)
     plt.close(fig)
     return out
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m dltpose.analysis --dataset icbin [--bop-path ROOT] --out DIR [--sigma 2]``: for each
-    object, simulate radial noise on its surface, solve the DLT three ways and write the Fig. 5
-    curves and the Fig. S.1 sweep as PNG, with the percentile tables as JSON."""
-    import argparse
-    import json
-
-    from dltpose.bop.fileio import write_text_atomic
-    from dltpose.bop.models import load_model
-    from dltpose.datasets import open_dataset
-    from dltpose.pose.dlt import solve_dlt
-    from dltpose.geometry.keypoints import make_keypoints
-    from dltpose.eval.errors import symmetry_transforms
-    from dltpose.geometry.shape import sample_surface
-
-    ap = argparse.ArgumentParser(prog="python -m dltpose.analysis", description=main.__doc__.split(":")[0])
-    ap.add_argument("--dataset", default="icbin")
-    ap.add_argument("--bop-path")
-    ap.add_argument("--out", type=Path, required=True)
-    ap.add_argument("--sigma", type=float, default=2.0, help="radial noise (mm) for the Fig. 5 curves")
-    ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args(argv)
-    src = open_dataset(args.dataset, args.bop_path)
-    K = src.preset.camera.K
-    tables = {}
-    for obj_id in src.obj_ids:
-        mesh = load_model(src.model_path(obj_id))
-        info = src.models_info[obj_id]
-        ks = make_keypoints(mesh, "auto", seed=args.seed, symmetric=info.is_symmetric)
-        p = sample_surface(mesh, 20000, seed=args.seed)
-        r = np.linalg.norm(p[:, None] - ks.keypoints[None], axis=2)
-        r = r + np.random.default_rng(args.seed).normal(size=r.shape) * args.sigma
-        curves = {m: surface_errors(solve_dlt(r, ks.keypoints, m), p) for m in ("svd", "refined")}
-        tables[obj_id] = {m: percentile_table(e) for m, e in curves.items()}
-        plot_surface_error(curves, args.out / f"surface_error_obj_{obj_id:06d}.png",
-                           f"obj {obj_id}: DLT surface error at {args.sigma:g} mm radial noise")
-        R = np.eye(3)
-        t = np.array([0.0, 0.0, 1000.0 * float(np.mean(src.preset.recipe.camera_radius_m))])
-        rows = noise_sweep(p[:1000], R, t, K, syms=symmetry_transforms(info), eval_pts=mesh.vertices, seed=args.seed)
-        tables[obj_id]["noise_sweep"] = rows
-        plot_noise_sweep(rows, args.out / f"noise_sweep_obj_{obj_id:06d}.png", f"obj {obj_id}: pose error vs noise")
-        t50 = tables[obj_id]
-        print(f"obj {obj_id}: median surface error svd {t50['svd']['p50']:.2f} mm, refined "
-              f"{t50['refined']['p50']:.2f} mm; MSSD at sigma 5 mm: "
-              f"{next(x['mssd_mm'] for x in rows if x['sigma_mm'] == 5.0):.2f} mm")
-    write_text_atomic(args.out / "analysis.json", json.dumps(tables, indent=1) + "\n")
-    print(f"wrote {args.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    from dltpose.cli import run_cli
-
-    run_cli(main)
