@@ -46,7 +46,7 @@ from __future__ import annotations
 import math
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -201,7 +201,7 @@ def untrained_models(run: Path, trained: dict[int, PoseModel], device: torch.dev
         pm = next((m for m in trained.values() if m.name == f.name), None)
         if pm is None:
             continue
-        u = PoseModel(pm.name, net, list(pm.obj_ids), pm.crop_size, pm.pad, pm.keypoints_mm, pm.diameter_mm)
+        u = replace(pm, net=net)
         for o in pm.obj_ids:
             out[o] = u
     return out

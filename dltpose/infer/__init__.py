@@ -7,5 +7,6 @@
 """
 from dltpose.infer.command import image_list, main  # noqa: F401
 from dltpose.infer.estimate import STAGES, InstancePose, estimate_image, pose_from_radial  # noqa: F401
-from dltpose.infer.models import PoseModel, SurfaceModel, load_pose_models, load_surfaces  # noqa: F401
+from dltpose.infer.models import (OracleRadial, PoseModel, RadialModel, SurfaceModel, load_pose_models,  # noqa: F401
+                                  load_surfaces, oracle_radial_models)
 from dltpose.infer.outputs import draw_overlay, save_points  # noqa: F401

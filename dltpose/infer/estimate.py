@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from dltpose.infer.models import OracleRadial, PoseModel, SurfaceModel
+from dltpose.infer.models import RadialModel, SurfaceModel
 from dltpose.infer.settings import (ICP_COARSE_POINTS, ICP_MAX_DIST_FRACTION, ICP_MAX_DIST_RANGE_MM, ICP_MAX_ITERATIONS,
                                     ICP_MAX_POINTS, ICP_TRIM_FRACTION, RANSAC_MAX_POINTS, RANSAC_THRESH_FRACTION,
                                     RANSAC_THRESH_RANGE_MM)
@@ -84,7 +84,7 @@ def pose_from_radial(radial_dm: np.ndarray, crop_mask: np.ndarray, cam_crop: np.
 
 
 def estimate_image(rgb: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, detections: list,
-                   models: dict[int, PoseModel | OracleRadial], surfaces: dict[int, SurfaceModel], device: torch.device,
+                   models: dict[int, RadialModel], surfaces: dict[int, SurfaceModel], device: torch.device,
                    use_icp: bool = True, seed: int = 0, image: tuple[int, int] | None = None
                    ) -> tuple[list[InstancePose], dict]:
     """Poses of one image's detections (obj_id, score, mask (H, W) bool); returns them and the

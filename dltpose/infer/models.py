@@ -27,14 +27,14 @@ from dltpose.pose.nearest_grid import NearestGrid
 
 
 @dataclass
-class PoseModel:
-    """One trained network and the objects it serves (from ``RUN/models/NAME``)."""
+class RadialModel:
+    """What turns an image's instance crops into radial maps, and the objects it serves: a trained
+    network (:class:`PoseModel`) or the training targets (:class:`OracleRadial`)."""
     name: str
-    net: torch.nn.Module
     obj_ids: list[int]
-    crop_size: int
-    pad: float
-    keypoints_mm: dict[int, np.ndarray]
+    crop_size: int                       # crop side, px
+    pad: float                           # crop box = mask box grown by this factor
+    keypoints_mm: dict[int, np.ndarray]  # per object (N_k, 3), object frame
     diameter_mm: dict[int, float]
 
     def obj_index(self, obj_id: int) -> int:
@@ -44,8 +44,17 @@ class PoseModel:
                 device: torch.device) -> np.ndarray:
         """(B, N_k, S, S) float32 radial maps (dm) of B instances of one image: ``inputs`` (B, 4, S,
         S) the network inputs of :func:`dltpose.learn.crop.make_input`, ``detections`` and
-        ``crops`` (:class:`~dltpose.learn.crop.CropInfo`) one per instance; ``image`` (scene_id,
-        im_id) is not needed by a network."""
+        ``crops`` (:class:`~dltpose.learn.crop.CropInfo`) one per instance, ``image`` (scene_id,
+        im_id) the image they come from."""
+        raise NotImplementedError
+
+
+@dataclass
+class PoseModel(RadialModel):
+    """One trained network (from ``RUN/models/NAME``)."""
+    net: torch.nn.Module = None
+
+    def predict(self, inputs, detections, crops, image, device):
         with torch.no_grad():
             x = torch.from_numpy(inputs).to(device)
             idx = (torch.tensor([self.obj_index(d.obj_id) for d in detections], device=device)
@@ -54,24 +63,14 @@ class PoseModel:
 
 
 @dataclass
-class OracleRadial:
+class OracleRadial(RadialModel):
     """The radial maps a perfect network would output: each instance's training target, read from
     the split's ``gt/IMID.exr`` through :meth:`dltpose.learn.samples.InstanceDataset.radial_target`
     (the same channel order, canonical pose and units as training). Needs ground-truth detections
-    (their ``gt_id``) and the image they come from. Same interface as :class:`PoseModel`."""
-    name: str
-    targets: InstanceDataset
-    obj_ids: list[int]
-    crop_size: int
-    pad: float
-    keypoints_mm: dict[int, np.ndarray]
-    diameter_mm: dict[int, float]
+    (their ``gt_id``) and the image they come from."""
+    targets: InstanceDataset = None
 
-    def obj_index(self, obj_id: int) -> int:
-        return self.obj_ids.index(obj_id)
-
-    def predict(self, inputs: np.ndarray, detections: list, crops: list, image: tuple[int, int] | None,
-                device: torch.device) -> np.ndarray:
+    def predict(self, inputs, detections, crops, image, device):
         if image is None or any(getattr(d, "gt_id", None) is None for d in detections):
             raise DltposeError("oracle radial maps need ground-truth detections (--oracle-masks) and the image id")
         return np.stack([self.targets.radial_target(image[0], image[1], d.gt_id, c)
@@ -84,9 +83,9 @@ def oracle_radial_models(dataset_dir: Path, split: str, crop_size: int, pad: flo
     from ``DATASET/keypoints`` (those the EXR's radial channels refer to)."""
     targets = InstanceDataset(dataset_dir, split, crop_size=crop_size, pad=pad, min_visib=min_visib, augment=None,
                               cache_frames=2)
-    model = OracleRadial("oracle-radial", targets, list(targets.obj_ids), int(crop_size), float(pad),
-                         {o: s.keypoints for o, s in targets.specs.items()},
-                         {o: s.info.diameter_mm for o, s in targets.specs.items()})
+    model = OracleRadial(name="oracle-radial", obj_ids=list(targets.obj_ids), crop_size=int(crop_size), pad=float(pad),
+                         keypoints_mm={o: s.keypoints for o, s in targets.specs.items()},
+                         diameter_mm={o: s.info.diameter_mm for o, s in targets.specs.items()}, targets=targets)
     return {o: model for o in model.obj_ids}
 
 
@@ -104,9 +103,9 @@ def load_pose_models(run: Path, device: torch.device) -> dict[int, PoseModel]:
         net = build_network(ck["network"]).to(device)
         net.load_state_dict(ck["model"])
         net.eval()
-        pm = PoseModel(f.name, net, list(card.obj_ids), card.crop_size, card.pad,
-                       {o: c.keypoints_mm for o, c in card.objects.items()},
-                       {o: c.diameter_mm for o, c in card.objects.items()})
+        pm = PoseModel(name=f.name, obj_ids=list(card.obj_ids), crop_size=card.crop_size, pad=card.pad,
+                       keypoints_mm={o: c.keypoints_mm for o, c in card.objects.items()},
+                       diameter_mm={o: c.diameter_mm for o, c in card.objects.items()}, net=net)
         for o in pm.obj_ids:
             out[o] = pm
     return out
