@@ -144,6 +144,13 @@ SCHEMA: dict[str, Any] = {
     "evaluate": {
         "workers": _int(1, help="worker processes of dltpose.eval", hashed=False),
     },
+    "diagnose": {
+        "enabled": _bool(True, "diagnose the network on the test split (dltpose.analysis --run): beside an "
+                               "untrained network, a mean-radius baseline and the oracle targets"),
+        "max_images": _int(None, help="diagnose at most this many test images", null=True),
+        "error_budget": _bool(False, "also the AR of the oracle maps under radial noise (5 more pose-stage passes)"),
+        "seed": _int(0, 0),
+    },
     "report": {
         "title": _str(None, help="report title (null: DLTPose run report: RUN)", null=True),
     },

@@ -14,6 +14,8 @@ train          ``dltpose.train --out .`` -> ``models/NAME/``                    
 infer          ``dltpose.infer --also-without-icp`` on ``data_test`` ->               assets, render_test,
                ``results/``, ``points/``, ``overlays/``                               detector, train
 evaluate       ``dltpose.eval`` of both CSVs -> ``eval/``, ``eval_noicp/``            infer, render_test
+diagnose       ``dltpose.analysis --run .`` on ``data_test`` -> ``diagnosis/``          assets, render_test,
+               (the network beside baselines; off with ``diagnose.enabled=false``)    train
 report         ``pipelines.report.write_report`` -> ``report.html``, ``report.md``    every stage
 =============  =====================================================================  ==============
 
@@ -38,6 +40,7 @@ from pipelines.engine.runner import RunLog
 
 ASSETS, DATA, DATA_TEST = "assets", "data", "data_test"      # the pipeline's own folders in RUN_DIR
 MODELS, DETECTOR = runs.MODELS, runs.DETECTOR               # dltpose's run layout (dltpose.runs)
+DIAGNOSIS = "diagnosis"                                      # dltpose.analysis --out
 TRAIN_SPLIT, TEST_SPLIT = "train_pbr", "test"
 METHOD = "dltpose"
 BLENDER_ONLY = ("samples", "denoise")
@@ -265,6 +268,21 @@ def _evaluate_plan(ctx: Context) -> Plan:
     return evaluate_plan(ctx.cfg["dataset"], DATA_TEST, TEST_SPLIT, ctx.cfg["evaluate"]["workers"])
 
 
+def _diagnose_needed(cfg: Mapping[str, Any]) -> str | None:
+    return None if cfg["diagnose"]["enabled"] else "diagnose.enabled is false"
+
+
+def _diagnose_plan(ctx: Context) -> Plan:
+    c = ctx.cfg["diagnose"]
+    args: list = ["--run", ".", "--data", DATA_TEST, "--dataset", ctx.cfg["dataset"], "--split", TEST_SPLIT,
+                  "--seed", c["seed"], "--device", ctx.cfg["device"], "--out", DIAGNOSIS]
+    _optional(args, "--max-images", c["max_images"])
+    if c["error_budget"]:
+        args.append("--error-budget")
+    return Plan([Step("dltpose.analysis", tuple(str(a) for a in args))],
+                {"diagnosis": f"{DIAGNOSIS}/diagnosis.json"}, [DIAGNOSIS])
+
+
 def report_step(run_dir: Path, title: str | None, eval_dir: Path | None = None, train_dir: Path | None = None) -> Step:
     """The step that writes the report with :func:`pipelines.report.write_report` (imported when
     it runs; without that module the step logs that no report was written); ``train_dir``: the run
@@ -302,7 +320,8 @@ STAGES: tuple[Stage, ...] = (
     Stage("train", ("render_train",), _section("train"), _train_plan),
     Stage("infer", ("assets", "render_test", "detector", "train"), _section("infer"), _infer_plan),
     Stage("evaluate", ("infer", "render_test"), _section("evaluate"), _evaluate_plan),
-    Stage("report", ("assets", "render_train", "render_test", "detector", "train", "infer", "evaluate"),
+    Stage("diagnose", ("assets", "render_test", "train"), _section("diagnose"), _diagnose_plan, _diagnose_needed),
+    Stage("report", ("assets", "render_train", "render_test", "detector", "train", "infer", "evaluate", "diagnose"),
           _section("report"), _report_plan),
 )
 STAGE_NAMES: tuple[str, ...] = tuple(s.name for s in STAGES)

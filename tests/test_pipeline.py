@@ -87,7 +87,7 @@ def _copy(run: Path, to: Path) -> Path:
 def test_full_run_records_config_log_scores(run_a):
     run, r = run_a
     assert RAN.findall(r.stderr) == [s for s in STAGE_NAMES if s != "detector"]
-    assert "4/8 detector: not needed (infer.oracle_masks is true)" in r.stderr
+    assert "4/9 detector: not needed (infer.oracle_masks is true)" in r.stderr
     for name in STAGE_NAMES:
         rec = json.loads((run / "stages" / f"{name}.json").read_text())
         assert rec["name"] == name and len(rec["input_hash"]) in (64, len("disabled"))
@@ -130,7 +130,7 @@ def test_rerun_skips_every_stage(run_a):
     assert time.perf_counter() - t0 < 30
     assert RAN.findall(r.stderr) == []
     assert SKIPPED.findall(r.stderr) == [s for s in STAGE_NAMES if s != "detector"]
-    assert "8 stages: 0 ran, 7 up to date, 1 not needed" in r.stderr
+    assert "9 stages: 0 ran, 8 up to date, 1 not needed" in r.stderr
     assert before == {n: (run / "stages" / f"{n}.json").read_text() for n in STAGE_NAMES}
     assert r.stdout.strip().splitlines()[-1] == first.stdout.strip().splitlines()[-1]
     # Without any option the saved configuration is continued: still nothing to do.
@@ -150,7 +150,7 @@ def run_c(run_a, tmp_path_factory) -> tuple[Path, subprocess.CompletedProcess]:
 def test_changed_setting_reruns_only_what_depends_on_it(run_a, run_c):
     a, _ = run_a
     run, r = run_c
-    assert RAN.findall(r.stderr) == ["train", "infer", "evaluate", "report"]
+    assert RAN.findall(r.stderr) == ["train", "infer", "evaluate", "diagnose", "report"]
     assert SKIPPED.findall(r.stderr) == ["assets", "render_train", "render_test"]
     for name in ("assets", "render_train", "render_test"):
         assert (run / "stages" / f"{name}.json").read_text() == (a / "stages" / f"{name}.json").read_text()
@@ -228,8 +228,8 @@ def test_kill_9_during_training_then_resume_gives_the_same_scores(run_a, run_c, 
     assert load_record(run, "infer") is None          # downstream records were withdrawn at the start
     r = pipeline(*args)
     assert r.returncode == 0, r.stderr[-3000:]
-    assert re.search(r"5/8 train: start \(resume, attempt 2", r.stderr)
-    assert RAN.findall(r.stderr) == ["train", "infer", "evaluate", "report"]
+    assert re.search(r"5/9 train: start \(resume, attempt 2", r.stderr)
+    assert RAN.findall(r.stderr) == ["train", "infer", "evaluate", "diagnose", "report"]
     assert "all: resuming from models/all/last.pt after epoch 1" in (run / "pipeline.log").read_text()
     c = run_c[0]
     assert scores(run / "eval/scores.json") == scores(c / "eval/scores.json")
@@ -245,7 +245,7 @@ def test_a_failing_stage_stops_the_pipeline_with_its_error_line(run_a, tmp_path)
     assert last.startswith("error: stage train failed (exit status 2): error: ") and str(missing) in last, last
     assert last.endswith(f"its output is in {run / 'pipeline.log'}")
     assert load_record(run, "train")["status"] == "failed" and load_record(run, "infer") is None
-    assert "5/8 train: FAILED" in r.stderr and not (run / "stages/evaluate.json").exists()
+    assert "5/9 train: FAILED" in r.stderr and not (run / "stages/evaluate.json").exists()
 
 
 def test_one_pipeline_per_run_folder(tmp_path):
@@ -375,12 +375,14 @@ def test_hashes_change_only_downstream_of_a_setting():
         h = input_hashes(STAGES, C.resolve(C.apply_overrides(base, overrides)))
         return [s for s in STAGE_NAMES if h[s] != h0[s]]
 
-    assert changed("train.epochs=3") == ["train", "infer", "evaluate", "report"]
-    assert changed("render_test.seed=7") == ["render_test", "infer", "evaluate", "report"]
-    assert changed("render_train.scenes=3") == ["render_train", "train", "infer", "evaluate", "report"]
+    assert changed("train.epochs=3") == ["train", "infer", "evaluate", "diagnose", "report"]
+    assert changed("render_test.seed=7") == ["render_test", "infer", "evaluate", "diagnose", "report"]
+    assert changed("render_train.scenes=3") == ["render_train", "train", "infer", "evaluate", "diagnose", "report"]
     assert changed("assets.seed=1") == [s for s in STAGE_NAMES if s != "detector"]
     assert changed("infer.oracle_masks=false") == ["detector", "infer", "evaluate", "report"]
     assert changed("report.title=x") == ["report"]
+    assert changed("diagnose.max_images=3") == ["diagnose", "report"]
+    assert changed("diagnose.enabled=false") == ["diagnose", "report"]
     # How a stage runs is not what it makes: workers, GL, device, Cycles-only keys under pyrender.
     assert changed("train.workers=2", "render_train.workers=2", "render_train.gl=osmesa", "device=cpu",
                    "evaluate.workers=2", "render_train.samples=64") == []

@@ -77,6 +77,9 @@ def build_run(run: Path, frames: Path) -> Path:
     for sub, icp in (("eval", True), ("eval_noicp", False)):
         (run / sub).mkdir()
         (run / sub / "scores.json").write_text(json.dumps(make_scores("icbin", icp)), encoding="utf-8")
+    (run / "diagnosis").mkdir()
+    (run / "diagnosis" / "diagnosis.json").write_text(json.dumps({"images": 1, "objects": {"1": {"predictors": {
+        "network": {"radial_mae_mm_mean": 9.5, "AR": 0.5, "AR_noicp": 0.25}}}}}), encoding="utf-8")
     (run / "points").mkdir()
     pred = np.zeros((100, 3))
     true = pred + np.c_[np.arange(1, 101, dtype=float), np.zeros((100, 2))]     # errors 1 ... 100 mm
@@ -173,7 +176,7 @@ def test_missing_parts_say_not_available(tmp_path):
         assert "Nothing yet" in text
         for reason in ("no config.yaml", "eval/scores.json", "eval_noicp/scores.json", "no points/*.npz",
                        "no models/*/model.json", "no overlays/*.png", "no data/*/train_pbr", "no stages/*.json",
-                       "no pipeline.log"):
+                       "no pipeline.log", "no diagnosis/diagnosis.json"):
             assert f"not available: {reason}" in text or reason in text, reason
         assert text.count("not available") >= 10
     assert "data:image/png" not in page.read_text(encoding="utf-8")
@@ -249,3 +252,25 @@ def test_cli(tmp_path):
     assert "CLI run" in (run / "report.html").read_text(encoding="utf-8") and (run / "report.md").is_file()
     r = run_module("pipelines.report", "--run", str(tmp_path / "missing"))
     assert r.returncode == 2 and "error:" in r.stderr and "not found" in r.stderr
+
+
+def test_diagnosis_section_shows_every_predictor_and_the_error_budget(tmp_path):
+    run = tmp_path / "diag"
+    (run / "diagnosis").mkdir(parents=True)
+    pred = {"radial_mae_mm_mean": 13.25, "surface_error_mm": {"p50": 31.5}, "ransac_success": 0.25,
+            "rotation_error_deg_p50": 87.75, "translation_error_mm_p50": 24.4, "spread_ratio_p50": 0.5,
+            "rigid_residual_mm_p50": 21.0, "AR": 0.6391, "AR_noicp": 0.1072}
+    oracle = {**pred, "radial_mae_mm_mean": 0.0, "surface_error_mm": {"p50": 0.0}, "ransac_success": 1.0,
+              "AR": 0.999, "AR_noicp": 1.0}
+    doc = {"images": 3, "objects": {"2": {"predictors": {"network": pred, "oracle": oracle}}},
+           "error_budget": {"sigmas_mm": [1.0, 20.0], "objects": {"2": {
+               "rows": {"oracle": {"AR_noicp": 1.0}, "noise-1mm": {"AR_noicp": 0.998},
+                        "noise-20mm": {"AR_noicp": 0.7}, "network": {"AR_noicp": 0.1072}},
+               "network_sigma_same_mae_mm": 16.6}}}}
+    (run / "diagnosis" / "diagnosis.json").write_text(json.dumps(doc), encoding="utf-8")
+    _, md = write_report(run)
+    m = md.read_text(encoding="utf-8").split("## Diagnosis: the network beside baselines")[1].split("\n## ")[0]
+    assert "3 test image(s)" in m
+    assert "| 2 | network | 13.2 | 31.5 | 0.25 | 87.8 | 24.4 | 0.50 | 21.0 | 0.639 | 0.107 |" in m
+    assert "| 2 | oracle | 0.0 | 0.0 | 1.00 |" in m
+    assert "| 2 | 1.000 | 0.998 | 0.700 | 0.107 | 16.6 |" in m

@@ -71,5 +71,9 @@ infer:
 evaluate:
   workers: 2
 
+diagnose:                   # dltpose.analysis --run: the network beside baselines (docs/training.md)
+  max_images: 20
+  error_budget: true
+
 report:
   title: null

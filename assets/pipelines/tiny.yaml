@@ -69,5 +69,9 @@ infer:
 evaluate:
   workers: 1
 
+diagnose:                   # dltpose.analysis --run: the network beside baselines (docs/training.md)
+  max_images: 10
+  error_budget: false
+
 report:
   title: null

@@ -223,3 +223,20 @@ def frames_with_gt(split_dir: Path) -> tuple[list[tuple[int, int]], int]:
 
 def log_path(run: Run) -> Path:
     return run.run_dir / "pipeline.log"
+
+
+DIAGNOSIS_FILE = "diagnosis/diagnosis.json"     # written by dltpose.analysis --run . --out diagnosis
+
+
+def diagnosis(run: Run) -> tuple[dict | None, str | None]:
+    """(the diagnosis document of ``dltpose.analysis``, None) or (None, why it is not available)."""
+    path = run.run_dir / DIAGNOSIS_FILE
+    if not path.is_file():
+        return None, f"no {DIAGNOSIS_FILE} in {run.run_dir} (the diagnose stage did not run)"
+    try:
+        doc = load_json(path)
+    except Exception as exc:
+        return None, reason(exc)
+    if not isinstance(doc, dict) or not isinstance(doc.get("objects"), dict):
+        return None, f"{path}: not a diagnosis document (no 'objects')"
+    return doc, None

@@ -1,8 +1,8 @@
 """The report's sections, in order, each built from a :class:`~pipelines.report.run.Run`:
 summary, pose accuracy (BOP'19), recall vs threshold (Fig. 6), surface-point accuracy (Fig. 5),
-training, pose overlays, generated training data, stages, configuration, pipeline log. A section
-whose inputs are missing or broken says ``not available: <reason>``; a section that fails to
-build says why, and the other sections still come."""
+training, the diagnosis of the network, pose overlays, generated training data, stages,
+configuration, pipeline log. A section whose inputs are missing or broken says ``not available:
+<reason>``; a section that fails to build says why, and the other sections still come."""
 from __future__ import annotations
 
 import tempfile
@@ -190,6 +190,50 @@ def _section_training(run: R.Run) -> Section:
     return s.add(*blocks)
 
 
+def _num(v, fmt: str) -> str:
+    return format(float(v), fmt) if isinstance(v, (int, float)) else NOT_RECORDED
+
+
+def _section_diagnosis(run: R.Run) -> Section:
+    s = Section("Diagnosis: the network beside baselines")
+    doc, why = R.diagnosis(run)
+    if doc is None:
+        return s.add(not_available(why))
+    s.add(f"{doc.get('images', '?')} test image(s), ground-truth masks, the same crops for every predictor "
+          "(docs/training.md, \"Diagnosis\"): the trained network, the same network untrained, each crop's true "
+          "mean radius, and the training targets (the pose stage's upper bound). Lengths in mm; rotation and "
+          "translation errors before ICP, symmetry-aware; spread: predicted / true spread of the surface points.")
+    cols = ["object", "predictor", "radial MAE", "surface p50", "RANSAC ok", "rot. err. p50 (deg)",
+            "t err. p50", "spread", "rigid residual", "AR", "AR without ICP"]
+    rows = []
+    for o, block in doc["objects"].items():
+        for name, p in (block.get("predictors") or {}).items():
+            surf = p.get("surface_error_mm") or {}
+            rows.append([str(o), name, _num(p.get("radial_mae_mm_mean"), ".1f"), _num(surf.get("p50"), ".1f"),
+                         _num(p.get("ransac_success"), ".2f"), _num(p.get("rotation_error_deg_p50"), ".1f"),
+                         _num(p.get("translation_error_mm_p50"), ".1f"), _num(p.get("spread_ratio_p50"), ".2f"),
+                         _num(p.get("rigid_residual_mm_p50"), ".1f"), fmt_score(p.get("AR")),
+                         fmt_score(p.get("AR_noicp"))])
+    s.add(Table(cols, rows))
+    eb = doc.get("error_budget")
+    if isinstance(eb, dict) and isinstance(eb.get("objects"), dict):
+        sig = [float(x) for x in eb.get("sigmas_mm", [])]
+        brows = []
+        for o, b in eb["objects"].items():
+            r = b.get("rows") or {}
+            ars = [fmt_score((r.get("oracle") or {}).get("AR_noicp"))]
+            ars += [fmt_score((r.get(f"noise-{x:g}mm") or {}).get("AR_noicp")) for x in sig]
+            brows.append([str(o), *ars, fmt_score((r.get("network") or {}).get("AR_noicp")),
+                          _num(b.get("network_sigma_same_mae_mm"), ".1f")])
+        s.add("Error budget: AR without ICP of the training targets with Gaussian radial noise of each sigma, "
+              "beside the network's, and the sigma whose mean error equals the network's radial MAE.")
+        s.add(Table(["object", "oracle", *[f"σ {x:g} mm" for x in sig], "network", "network ≈ σ (mm)"], brows))
+        plot = run.run_dir / "diagnosis" / "error_budget.png"
+        if plot.is_file():
+            s.add(Image("error_budget.png", plot.read_bytes(), "AR without ICP vs radial noise"))
+    return s
+
+
 def _pick(items: list, k: int) -> list:
     """``k`` items evenly spread over ``items`` (all of them when there are at most ``k``)."""
     if len(items) <= k:
@@ -288,6 +332,7 @@ def build_sections(run_dir: Path, eval_dir: Path | None = None, train_dir: Path 
             _guarded("Recall vs threshold (Fig. 6)", lambda: _section_recall(run)),
             _guarded("Surface-point accuracy (Fig. 5)", lambda: _section_surface(run, tmp)),
             _guarded("Training", lambda: _section_training(run)),
+            _guarded("Diagnosis: the network beside baselines", lambda: _section_diagnosis(run)),
             _guarded("Pose overlays", lambda: _section_overlays(run)),
             _guarded("Generated training data", lambda: _section_frames(run, tmp)),
             _guarded("Stages", lambda: _section_stages(run)),
