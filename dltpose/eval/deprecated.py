@@ -1,5 +1,5 @@
-"""Pose errors used across the project (distances in mm, projections in px): a thin front for
-:mod:`dltpose.eval.errors`, which computes them exactly as the BOP toolkit does.
+"""Deprecated: the old ``dltpose.pose_error`` front of :mod:`dltpose.eval.errors`, kept (importable
+as ``dltpose.pose_error``) for one release; the project itself uses :mod:`dltpose.eval.errors`.
 
 ``symmetry_transforms`` returns the toolkit's symmetry list (S, 4, 4): with a continuous
 symmetry, ceil(pi / max_sym_disc_step) rotations per continuous axis (the identity first),
