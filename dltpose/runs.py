@@ -11,6 +11,7 @@
     RUN/points/SCENE_IM_K.npz      per-instance surface points (``dltpose.infer --points``)
     RUN/overlays/SCENE_IM.png      pose overlays (``dltpose.infer --overlays``)
     RUN/eval/scores.json, RUN/eval_noicp/scores.json   ``dltpose.eval`` of the two CSVs
+    RUN/diagnosis/diagnosis.json, error_budget.png     ``dltpose.analysis --run RUN --out RUN/diagnosis``
 
 NAME is ``obj_OBJID`` (one network per object) or ``all`` (one for the whole dataset). Every
 function takes the run folder as given (absolute or relative) and returns a path under it, so a
@@ -27,6 +28,7 @@ RESULTS = "results"
 POINTS = "points"
 OVERLAYS = "overlays"
 EVAL, EVAL_NOICP = "eval", "eval_noicp"
+DIAGNOSIS = "diagnosis"
 MODEL_CARD = "model.json"
 LAST, BEST = "last.pt", "best.pt"
 ALL_OBJECTS = "all"
@@ -97,3 +99,16 @@ def eval_dir(run: str | Path, icp: bool = True) -> Path:
 
 def scores_path(eval_folder: str | Path) -> Path:
     return Path(eval_folder) / "scores.json"
+
+
+def diagnosis_dir(run: str | Path) -> Path:
+    return Path(run) / DIAGNOSIS
+
+
+def diagnosis_path(diagnosis_folder: str | Path) -> Path:
+    """The diagnosis document ``dltpose.analysis --out DIR`` writes in DIR."""
+    return Path(diagnosis_folder) / "diagnosis.json"
+
+
+def error_budget_plot_path(diagnosis_folder: str | Path) -> Path:
+    return Path(diagnosis_folder) / "error_budget.png"

@@ -40,7 +40,6 @@ from pipelines.engine.runner import RunLog
 
 ASSETS, DATA, DATA_TEST = "assets", "data", "data_test"      # the pipeline's own folders in RUN_DIR
 MODELS, DETECTOR = runs.MODELS, runs.DETECTOR               # dltpose's run layout (dltpose.runs)
-DIAGNOSIS = "diagnosis"                                      # dltpose.analysis --out
 TRAIN_SPLIT, TEST_SPLIT = "train_pbr", "test"
 METHOD = "dltpose"
 BLENDER_ONLY = ("samples", "denoise")
@@ -275,12 +274,12 @@ def _diagnose_needed(cfg: Mapping[str, Any]) -> str | None:
 def _diagnose_plan(ctx: Context) -> Plan:
     c = ctx.cfg["diagnose"]
     args: list = ["--run", ".", "--data", DATA_TEST, "--dataset", ctx.cfg["dataset"], "--split", TEST_SPLIT,
-                  "--seed", c["seed"], "--device", ctx.cfg["device"], "--out", DIAGNOSIS]
+                  "--seed", c["seed"], "--device", ctx.cfg["device"], "--out", runs.DIAGNOSIS]
     _optional(args, "--max-images", c["max_images"])
     if c["error_budget"]:
         args.append("--error-budget")
     return Plan([Step("dltpose.analysis", tuple(str(a) for a in args))],
-                {"diagnosis": f"{DIAGNOSIS}/diagnosis.json"}, [DIAGNOSIS])
+                {"diagnosis": str(runs.diagnosis_path(runs.DIAGNOSIS))}, [runs.DIAGNOSIS])
 
 
 def report_step(run_dir: Path, title: str | None, eval_dir: Path | None = None, train_dir: Path | None = None) -> Step:

@@ -512,10 +512,10 @@ def diagnose(run: Path, data: Path, dataset: str = "icbin", split: str = "test",
                       "per_predictor": {p.name: p.seconds for p in preds}}
     if out is not None:
         if error_budget:
-            doc["error_budget"]["plot"] = str(plot_error_budget(doc, Path(out) / "error_budget.png"))
+            doc["error_budget"]["plot"] = str(plot_error_budget(doc, runs.error_budget_plot_path(out)))
         doc["files"] = {"results": files, "targets": str(Path(out) / "targets.json"),
-                        "diagnosis": str(Path(out) / "diagnosis.json")}
-        save_json(Path(out) / "diagnosis.json", clean(doc))
+                        "diagnosis": str(runs.diagnosis_path(out))}
+        save_json(runs.diagnosis_path(out), clean(doc))
     doc["seconds"]["total"] = time.perf_counter() - t_start
     return clean(doc)
 

@@ -225,14 +225,11 @@ def log_path(run: Run) -> Path:
     return run.run_dir / "pipeline.log"
 
 
-DIAGNOSIS_FILE = "diagnosis/diagnosis.json"     # written by dltpose.analysis --run . --out diagnosis
-
-
 def diagnosis(run: Run) -> tuple[dict | None, str | None]:
     """(the diagnosis document of ``dltpose.analysis``, None) or (None, why it is not available)."""
-    path = run.run_dir / DIAGNOSIS_FILE
+    path = runs.diagnosis_path(runs.diagnosis_dir(run.run_dir))
     if not path.is_file():
-        return None, f"no {DIAGNOSIS_FILE} in {run.run_dir} (the diagnose stage did not run)"
+        return None, f"no {path.relative_to(run.run_dir)} in {run.run_dir} (the diagnose stage did not run)"
     try:
         doc = load_json(path)
     except Exception as exc:

@@ -11,6 +11,7 @@ from typing import Callable
 
 import numpy as np
 
+from dltpose import runs
 import pipelines.report.run as R
 from pipelines.report.document import (NOT_RECORDED, Image, Section, Table, fmt_score, fmt_seconds, not_available,
                                        slug)
@@ -228,7 +229,7 @@ def _section_diagnosis(run: R.Run) -> Section:
         s.add("Error budget: AR without ICP of the training targets with Gaussian radial noise of each sigma, "
               "beside the network's, and the sigma whose mean error equals the network's radial MAE.")
         s.add(Table(["object", "oracle", *[f"σ {x:g} mm" for x in sig], "network", "network ≈ σ (mm)"], brows))
-        plot = run.run_dir / "diagnosis" / "error_budget.png"
+        plot = runs.error_budget_plot_path(runs.diagnosis_dir(run.run_dir))
         if plot.is_file():
             s.add(Image("error_budget.png", plot.read_bytes(), "AR without ICP vs radial noise"))
     return s
