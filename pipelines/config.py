@@ -117,6 +117,9 @@ SCHEMA: dict[str, Any] = {
         "backbone": _str("resnet18", ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")),
         "decoder_width": _int(None, help="decoder width w (null: the encoder's skip widths)", null=True),
         "crop_size": _int(128, 32, "network input side, px (multiple of 32)"),
+        "input": _str("xyz", ("xyz", "minmax"), "network input: xyz (RGB + metric points) or minmax (the paper's)"),
+        "head": _str("radial", ("radial", "offsets"), "radial (the paper's) or offsets (radial maps from keypoint "
+                     "positions; needs input xyz)"),
         "batch_size": _int(8),
         "epochs": _int(10),
         "max_steps": _int(None, help="at most this many steps per epoch", null=True),
@@ -129,6 +132,8 @@ SCHEMA: dict[str, Any] = {
         "augment": _bool(True),
         "pretrained": _str(None, help="local torchvision ResNet state_dict (.pth)", null=True),
         "pseudo_symmetries": _str("none", help="none, auto, or a JSON file"),
+        "radial_twins": _bool(False, "L_R takes the minimum over the pseudo-symmetries too (needs pseudo_symmetries)"),
+        "schedule": _str("plateau", ("plateau", "cosine"), "learning-rate schedule: plateau (patience) or cosine"),
         "seed": _int(0, 0),
         "workers": _int(0, 0, "DataLoader worker processes", hashed=False),
         "nproc_per_node": _int(1, 1, "training processes on this node; > 1 launches torchrun (DistributedDataParallel)"),
@@ -356,6 +361,11 @@ def resolve(cfg: Mapping[str, Any]) -> dict[str, Any]:
             out[section]["renderer"] = "blender" if blender_available() else "pyrender"
     if out["train"]["crop_size"] % 32:
         raise ConfigError(f"config key train.crop_size: must be a multiple of 32, got {out['train']['crop_size']}")
+    if out["train"]["head"] == "offsets" and out["train"]["input"] != "xyz":
+        raise ConfigError("config key train.head: offsets reads the pixel's camera-frame point and needs train.input: xyz")
+    if out["train"]["radial_twins"] and out["train"]["pseudo_symmetries"] == "none":
+        raise ConfigError("config key train.radial_twins: takes the minimum over the pseudo-symmetries; "
+                          "set train.pseudo_symmetries (auto or a JSON file)")
     for section in ("train", "detector"):
         if not 0.0 <= out[section]["val_fraction"] < 1.0:
             raise ConfigError(f"config key {section}.val_fraction: must be in [0, 1), got {out[section]['val_fraction']}")

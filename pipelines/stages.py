@@ -188,11 +188,13 @@ def _train_plan(ctx: Context) -> Plan:
         args.append("--per-dataset")
     args += ["--backbone", c["backbone"]]
     _optional(args, "--decoder-width", c["decoder_width"])
-    args += ["--crop-size", c["crop_size"], "--batch-size", c["batch_size"], "--epochs", c["epochs"]]
+    args += ["--crop-size", c["crop_size"], "--input", c["input"], "--head", c["head"], "--batch-size", c["batch_size"], "--epochs", c["epochs"]]
     _optional(args, "--max-steps", c["max_steps"])
     args += ["--lr", c["lr"], "--patience", c["patience"], "--val-fraction", c["val_fraction"],
              "--min-visib", c["min_visib"], "--mix-images", c["mix_images"], "--workers", c["workers"], "--seed", c["seed"],
-             "--pseudo-symmetries", c["pseudo_symmetries"], "--device", ctx.cfg["device"]]
+             "--pseudo-symmetries", c["pseudo_symmetries"], "--schedule", c["schedule"], "--device", ctx.cfg["device"]]
+    if c["radial_twins"]:
+        args.append("--radial-twins")
     _optional(args, "--pretrained", c["pretrained"])
     if not c["augment"]:
         args.append("--no-augment")

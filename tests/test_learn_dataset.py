@@ -399,7 +399,7 @@ def test_augmentation_is_reproducible_and_leaves_targets_exact(data):
     other = InstanceDataset(data, "train_pbr", crop_size=S, augment=cfg, seed=2)
     assert not torch.equal(other[0]["input"], first[0]["input"])
 
-    mask_changed = 0
+    mask_changed = narrowed = 0
     for i in range(n):
         s, ref = first[i], a.refs[i]
         tr = Truth(data, ref.scene_id, ref.im_id, ref.gt_id)
@@ -407,19 +407,29 @@ def test_augmentation_is_reproducible_and_leaves_targets_exact(data):
         radial, tmask = tr.radial_mm(np_(s["src_rows"]), np_(s["src_cols"]), spec.keypoints,
                                      np_(s["R_target"]).astype(np.float64), np_(s["t_target_mm"]).astype(np.float64))
         perm = np_(s["perm"])
-        assert np.array_equal(np_(s["target_mask"])[0], tmask)           # the GT mask, not the input one
-        assert np.allclose(np_(s["radial"]), np.moveaxis(radial[..., perm], -1, 0) / 100, rtol=1e-5, atol=1e-5)
+        # the loss goes where inference uses the prediction: the exact GT mask within the
+        # augmented input mask, where the augmented depth is measured
+        used = tmask & (np_(s["mask"])[0] > 0) & (np_(s["depth_mm"])[0] > 0)
+        assert np.array_equal(np_(s["target_mask"])[0], used)
+        narrowed += int(used.sum() < tmask.sum())
+        assert np.allclose(np_(s["radial"]), np.moveaxis(radial[..., perm] * used[..., None], -1, 0) / 100,
+                           rtol=1e-5, atol=1e-5)
         mask_changed += not torch.equal(s["mask"], plain[i]["mask"])
         assert not torch.equal(s["input"], plain[i]["input"])
         x = np_(s["input"])
         assert (x[:, np_(s["mask"])[0] == 0] == 0).all() and x.min() >= 0 and x.max() <= 1
     assert mask_changed >= n // 3
+    assert narrowed >= 1                    # erosion and depth holes did take pixels out of the loss
 
     nobox = InstanceDataset(data, "train_pbr", crop_size=S, augment={**cfg, "p_box": 0.0}, seed=1)
     for i in range(0, n, 4):
         s, p = nobox[i], plain[i]
-        for k in ("target_mask", "radial", "nocs", "src_rows", "src_cols", "K_crop", "R_gt", "t_gt_mm"):
+        for k in ("src_rows", "src_cols", "K_crop", "R_gt", "t_gt_mm"):
             assert torch.equal(s[k], p[k]), k
+        m = s["target_mask"]                  # within the plain one; the same targets there
+        assert bool((m <= p["target_mask"]).all())
+        for k in ("radial", "nocs"):
+            assert torch.equal(s[k], p[k] * m), k
 
 
 def test_default_dataloader_batches_and_grouped_sampler(data):

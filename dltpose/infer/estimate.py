@@ -13,7 +13,8 @@ from dltpose.infer.models import RadialModel, SurfaceModel
 from dltpose.infer.settings import (ICP_COARSE_POINTS, ICP_MAX_DIST_FRACTION, ICP_MAX_DIST_RANGE_MM, ICP_MAX_ITERATIONS,
                                     ICP_MAX_POINTS, ICP_TRIM_FRACTION, RANSAC_MAX_POINTS, RANSAC_THRESH_FRACTION,
                                     RANSAC_THRESH_RANGE_MM)
-from dltpose.learn.crop import apply_crop, backproject_crop, crop_box, crop_indices, make_input
+from dltpose.learn.crop import apply_crop, backproject_crop, crop_box, crop_indices
+from dltpose.learn.inputs import encode_image
 from dltpose.pose import icp, ransac_umeyama, umeyama
 from dltpose.pose.dlt import solve_dlt
 from dltpose.pose.icp_starts import turned_starts
@@ -103,7 +104,7 @@ def estimate_image(rgb: np.ndarray, depth_mm: np.ndarray, K: np.ndarray, detecti
         for d in dets:
             info = crop_indices(crop_box(d.mask, pm.pad), pm.crop_size, H, W)
             infos.append(info)
-            inputs.append(make_input(rgb, depth_mm, d.mask, info))
+            inputs.append(encode_image(rgb, depth_mm, d.mask, info, K, pm.diameter_mm[d.obj_id], pm.input_mode))
             masks.append(apply_crop(d.mask, info, fill=False) & (apply_crop(depth_mm, info) > 0))
         t0 = time.perf_counter()
         radial = pm.predict(np.stack(inputs), dets, infos, image, device)

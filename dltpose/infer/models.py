@@ -18,6 +18,7 @@ from dltpose.geometry.shape import sample_surface
 from dltpose.infer.settings import (GRID_VOXEL_RANGE_MM, GRID_VOXELS_PER_DIAGONAL, ICP_HALF_TURNS, ICP_MAX_DIST_RANGE_MM,
                                     SURFACE_SAMPLES)
 from dltpose.learn.checkpoint import load_checkpoint
+from dltpose.learn.inputs import LEGACY_INPUT
 from dltpose.learn.model_card import ModelCard
 from dltpose.learn.network import build_network
 from dltpose.learn.samples import InstanceDataset
@@ -36,14 +37,15 @@ class RadialModel:
     pad: float                           # crop box = mask box grown by this factor
     keypoints_mm: dict[int, np.ndarray]  # per object (N_k, 3), object frame
     diameter_mm: dict[int, float]
+    input_mode: str = LEGACY_INPUT       # the network input encoding (:mod:`dltpose.learn.inputs`)
 
     def obj_index(self, obj_id: int) -> int:
         return self.obj_ids.index(obj_id)
 
     def predict(self, inputs: np.ndarray, detections: list, crops: list, image: tuple[int, int] | None,
                 device: torch.device) -> np.ndarray:
-        """(B, N_k, S, S) float32 radial maps (dm) of B instances of one image: ``inputs`` (B, 4, S,
-        S) the network inputs of :func:`dltpose.learn.crop.make_input`, ``detections`` and
+        """(B, N_k, S, S) float32 radial maps (dm) of B instances of one image: ``inputs`` (B, C, S,
+        S) the network inputs of :func:`dltpose.learn.inputs.encode_image` (``input_mode``), ``detections`` and
         ``crops`` (:class:`~dltpose.learn.crop.CropInfo`) one per instance, ``image`` (scene_id,
         im_id) the image they come from."""
         raise NotImplementedError
@@ -105,7 +107,8 @@ def load_pose_models(run: Path, device: torch.device) -> dict[int, PoseModel]:
         net.eval()
         pm = PoseModel(name=f.name, obj_ids=list(card.obj_ids), crop_size=card.crop_size, pad=card.pad,
                        keypoints_mm={o: c.keypoints_mm for o, c in card.objects.items()},
-                       diameter_mm={o: c.diameter_mm for o, c in card.objects.items()}, net=net)
+                       diameter_mm={o: c.diameter_mm for o, c in card.objects.items()}, input_mode=card.input,
+                       net=net)
         for o in pm.obj_ids:
             out[o] = pm
     return out

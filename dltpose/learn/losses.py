@@ -196,6 +196,41 @@ def pseudo_symmetric_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.
     return _reduce(per_sample, weight, reduction)
 
 
+def twin_radial_loss(pred: torch.Tensor, nocs_target: torch.Tensor, mask: torch.Tensor, affines: torch.Tensor,
+                     box_min_mm: torch.Tensor, box_size_mm: torch.Tensor, keypoints_mm: torch.Tensor,
+                     reduction: str = "none") -> torch.Tensor:
+    """L_R with the minimum over the object's pseudo-symmetries ("twins"), as L_P takes it.
+
+    A pseudo-symmetry maps the model onto (nearly) itself, so the views of the pose and of its twin
+    look alike and an L1 regressor asked for one of them learns their average. Per sample this
+    loss is ``min_t mean_{masked px, channels} |pred - r_t|`` where ``r_t`` are the radial maps
+    (dm) of the twin object points ``x_t = box_min + box_size * (A_t nocs + b_t)`` to the keypoints.
+
+    pred: (B, N_k, H, W) dm; nocs_target: (B, 3, H, W) the target pose's NOCS; mask: (B, 1, H, W);
+    affines: (B, T, 3, 4) NOCS-space maps (identity included, :func:`nocs_affines_from_rotations`);
+    box_min_mm, box_size_mm: (B, 3) the model box (mm, object frame); keypoints_mm: (B, N_k, 3) in
+    the stored keypoint order (no symmetric channel permutation). With the identity alone it is
+    L_R against the radial maps recomputed from the NOCS. ``reduction``: "none" (B,) or "mean".
+    """
+    m = _check_pair(pred, pred, mask, None, "twin_radial_loss")
+    b, nk, h, w = pred.shape
+    if affines.ndim != 4 or affines.shape[0] != b or affines.shape[2:] != (3, 4):
+        raise ValueError(f"twin_radial_loss: affines must be ({b}, T, 3, 4), got {tuple(affines.shape)}")
+    if keypoints_mm.shape != (b, nk, 3):
+        raise ValueError(f"twin_radial_loss: keypoints_mm must be ({b}, {nk}, 3), got {tuple(keypoints_mm.shape)}")
+    with torch.no_grad():
+        tgt = _clean_target(nocs_target, m, fill=0.5).reshape(b, 3, h * w).to(pred.dtype)
+        twins = _apply_affines(affines.to(pred.dtype), tgt)                             # (B, T, 3, P)
+        pts = box_min_mm.to(pred.dtype)[:, None, :, None] + box_size_mm.to(pred.dtype)[:, None, :, None] * twins
+        diff = pts[:, :, None] - keypoints_mm.to(pred.dtype)[:, None, :, :, None]        # (B, T, N_k, 3, P)
+        radial = diff.norm(dim=3) / 100.0                                                # (B, T, N_k, P) dm
+    err = (pred.reshape(b, 1, nk, h * w) - radial).abs().sum(dim=2)                     # (B, T, P)
+    mflat = m.reshape(b, 1, h * w)
+    weight = mflat.sum(dim=(1, 2))
+    per_t = (err * mflat).sum(dim=2) / (weight.clamp_min(1e-12).unsqueeze(1) * nk)       # (B, T)
+    return _reduce(per_t.min(dim=1).values, weight, reduction) if reduction != "none" else per_t.min(dim=1).values
+
+
 # --------------------------------------------------------------------------- affines
 
 def nocs_affines_from_rotations(rotations_4x4, min_mm, size_mm, include_identity: bool = True) -> torch.Tensor:
@@ -270,7 +305,8 @@ class LossWeights:
 
 def total_loss(pred: dict, batch: dict, weights: torch.Tensor, affines: torch.Tensor | None = None,
                n_bins: int = 10, estimator: str = "straight_through",
-               temperature: float = DEFAULT_TEMPERATURE) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+               temperature: float = DEFAULT_TEMPERATURE, twins: dict | None = None
+               ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """lambda1 L_R + lambda2 L_C + lambda3 L_P with per-sample weights.
 
     pred: {"radial": (B, N_k, H, W), "nocs": (B, 3, H, W)}; batch: {"radial", "nocs",
@@ -280,6 +316,9 @@ def total_loss(pred: dict, batch: dict, weights: torch.Tensor, affines: torch.Te
     averaged over the samples with a non-empty mask and a positive weight for that term; 0 if
     none) and "total". The total is the mean of the per-sample weighted sums over the samples with
     a non-empty mask (0, with grad, if there are none).
+
+    twins: None, or {"use" (B,) bool, "box_min_mm", "box_size_mm" (B, 3), "keypoints_mm" (B, N_k,
+    3)}: the samples with ``use`` take L_R's minimum over ``affines`` (:func:`twin_radial_loss`).
     """
     for key in ("radial", "nocs"):
         if key not in pred:
@@ -295,6 +334,12 @@ def total_loss(pred: dict, batch: dict, weights: torch.Tensor, affines: torch.Te
         raise ValueError(f"total_loss: weights must be ({b}, 3), got {tuple(weights.shape)}")
     m = _check_pair(pred["radial"], batch["radial"], batch["target_mask"], None, "total_loss")
     lr = radial_loss(pred["radial"], batch["radial"], m, reduction="none")
+    if twins is not None and affines is not None and bool(twins["use"].any()):
+        use = twins["use"].to(device=lr.device, dtype=torch.bool)
+        lt = twin_radial_loss(pred["radial"][use], batch["nocs"][use], m[use], affines[use.to(affines.device)],
+                              twins["box_min_mm"][use], twins["box_size_mm"][use], twins["keypoints_mm"][use])
+        lr = lr.clone()
+        lr[use] = lt
     zero = lr * 0.0
     # A sample whose weight for a term is 0 is masked out of that term entirely, so a symmetric
     # object's NOCS target may be undefined (NaN) without reaching the loss or its gradient; a term

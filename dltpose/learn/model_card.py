@@ -2,6 +2,7 @@
 
 Training writes it when it starts; inference, the report and the benchmarks read it. It says what
 inference needs without the checkpoint: the network's configuration, the crop size and padding,
+the input encoding (``input``; cards without it are ``"minmax"``),
 and per object its keypoints (mm, object frame), symmetric pairs, whether it is symmetric and its
 diameter (mm). The training configuration and scene split are recorded for the report.
 
@@ -21,6 +22,7 @@ import numpy as np
 from dltpose.bop.fields import as_float, as_int, as_int_key, require
 from dltpose.bop.fileio import load_json, write_text_atomic
 from dltpose.errors import BopFormatError
+from dltpose.learn.inputs import INPUT_MODES, LEGACY_INPUT
 
 KIND = "dltpose-radialnet"
 
@@ -48,11 +50,12 @@ class ModelCard:
     train_scenes: list[int] = field(default_factory=list)
     val_scenes: list[int] = field(default_factory=list)
     config: dict[str, Any] = field(default_factory=dict)   # the training configuration
+    input: str = LEGACY_INPUT            # the input encoding (:mod:`dltpose.learn.inputs`)
     kind: str = KIND
 
     def to_json(self) -> dict[str, Any]:
         return {"kind": self.kind, "name": self.name, "dataset": self.dataset, "obj_ids": list(self.obj_ids),
-                "network": self.network, "crop_size": self.crop_size, "pad": self.pad,
+                "network": self.network, "crop_size": self.crop_size, "pad": self.pad, "input": self.input,
                 "objects": {str(o): {"keypoints_mm": np.asarray(c.keypoints_mm, dtype=np.float64).tolist(),
                                      "pairs": [list(p) for p in c.pairs], "symmetric": bool(c.symmetric),
                                      "diameter_mm": float(c.diameter_mm)}
@@ -98,6 +101,12 @@ class ModelCard:
             objects[o] = ObjectCard(kp, pairs, bool(v.get("symmetric", False)),
                                     as_float(require(v, "diameter_mm", path, where), path, f"{where}, 'diameter_mm'",
                                              positive=True))
+        mode = d.get("input", LEGACY_INPUT)
+        if mode not in INPUT_MODES:
+            raise BopFormatError(path, "'input'", f"unknown input encoding {mode!r}; known: {', '.join(INPUT_MODES)}")
+        if isinstance(network.get("in_channels"), int) and network["in_channels"] != INPUT_MODES[mode]:
+            raise BopFormatError(path, "'network', 'in_channels'", f"{network['in_channels']}, but the input "
+                                 f"{mode!r} has {INPUT_MODES[mode]} channels")
         missing = [o for o in obj_ids if o not in objects]
         if missing:
             raise BopFormatError(path, "'objects'", f"no entry for object {missing[0]} of 'obj_ids'")
@@ -106,4 +115,4 @@ class ModelCard:
                    crop_size=as_int(require(d, "crop_size", path, ""), path, "'crop_size'", minimum=1),
                    pad=as_float(require(d, "pad", path, ""), path, "'pad'"), objects=objects,
                    parameters=int(d.get("parameters", 0)), train_scenes=list(d.get("train_scenes", [])),
-                   val_scenes=list(d.get("val_scenes", [])), config=dict(d.get("config", {})), kind=kind)
+                   val_scenes=list(d.get("val_scenes", [])), config=dict(d.get("config", {})), input=mode, kind=kind)

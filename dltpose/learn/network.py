@@ -56,6 +56,13 @@ from dltpose.errors import DltposeError
 
 BACKBONES: tuple[str, ...] = ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
 RADIAL_ACTIVATIONS: tuple[str, ...] = ("softplus", "relu")
+#: "radial": the head outputs the radial maps (the paper's); "offsets": it outputs, per pixel and
+#: keypoint, the keypoint's camera-frame position and the radial map is its distance to the pixel's
+#: input point (needs the "xyz" input, :mod:`dltpose.learn.inputs`).
+HEADS: tuple[str, ...] = ("radial", "offsets")
+#: Input channels that hold the pixel's camera-frame point (diameters, crop-median centred) in
+#: the "xyz" encoding.
+XYZ_SLICE = slice(3, 6)
 #: Output stride of the encoder; input height and width must be multiples of it.
 STRIDE = 32
 #: Width of the input block (the stride-1 skip).
@@ -121,7 +128,8 @@ class RadialNet(nn.Module):
 
     def __init__(self, n_keypoints: int, backbone: str = "resnet18", n_objects: int = 1,
                  in_channels: int = 4, pretrained: str | Path | None = None,
-                 decoder_width: int | None = None, radial_activation: str = "softplus"):
+                 decoder_width: int | None = None, radial_activation: str = "softplus",
+                 head: str = "radial", diameters_mm: list[float] | None = None):
         super().__init__()
         if backbone not in BACKBONES:
             raise ValueError(f"unknown backbone {backbone!r}; choose one of {', '.join(BACKBONES)}")
@@ -134,6 +142,19 @@ class RadialNet(nn.Module):
         if radial_activation not in RADIAL_ACTIVATIONS:
             raise ValueError(f"unknown radial_activation {radial_activation!r}; choose one of "
                              f"{', '.join(RADIAL_ACTIVATIONS)}")
+        if head not in HEADS:
+            raise ValueError(f"unknown head {head!r}; choose one of {', '.join(HEADS)}")
+        if head == "offsets":
+            if in_channels < XYZ_SLICE.stop:
+                raise ValueError(f"the offsets head reads the xyz input channels {XYZ_SLICE.start}-{XYZ_SLICE.stop - 1}; "
+                                 f"in_channels is {in_channels}")
+            if diameters_mm is None or len(diameters_mm) != n_objects or not all(float(d) > 0 for d in diameters_mm):
+                raise ValueError(f"the offsets head needs diameters_mm, one positive value per object ({n_objects}), "
+                                 f"got {diameters_mm!r}")
+        self.head_kind = head
+        self.diameters_mm = None if diameters_mm is None else [float(d) for d in diameters_mm]
+        self.register_buffer("_diam_dm", torch.tensor(self.diameters_mm or [1.0] * n_objects) / 100.0,
+                             persistent=False)
         self.n_keypoints = n_keypoints
         self.backbone = backbone
         self.n_objects = n_objects
@@ -157,7 +178,8 @@ class RadialNet(nn.Module):
             blocks.append(UpBlock(c_prev, c_skip, c_out))
             c_prev = c_out
         self.decoder = nn.ModuleList(blocks)
-        self.group_channels = n_keypoints + 3
+        self.radial_channels = n_keypoints * (3 if head == "offsets" else 1)
+        self.group_channels = self.radial_channels + 3
         self.head = nn.Conv2d(c_prev, n_objects * self.group_channels, kernel_size=1)
         self._init_head()
         if pretrained is not None:
@@ -166,9 +188,9 @@ class RadialNet(nn.Module):
     def _init_head(self) -> None:
         nn.init.normal_(self.head.weight, std=0.01)
         bias = torch.zeros(self.n_objects, self.group_channels)
-        if self.radial_activation == "relu":
+        if self.radial_activation == "relu" and self.head_kind == "radial":
             bias[:, : self.n_keypoints] = RELU_RADIAL_BIAS_DM
-        bias[:, self.n_keypoints:] = 0.5  # NOCS start at the box centre
+        bias[:, self.radial_channels:] = 0.5  # NOCS start at the box centre
         with torch.no_grad():
             self.head.bias.copy_(bias.reshape(-1))
 
@@ -216,9 +238,17 @@ class RadialNet(nn.Module):
                 raise ValueError(f"obj_index values must lie in [0, {self.n_objects}), got "
                                  f"{obj_index.tolist()}")
             g = y[torch.arange(b, device=y.device), obj_index.long()]
+        nocs = g[:, self.radial_channels:]
+        if self.head_kind == "offsets":
+            oi = torch.zeros(b, dtype=torch.long, device=y.device) if obj_index is None else obj_index.long()
+            h, w = g.shape[-2:]
+            kp = g[:, : self.radial_channels].reshape(b, self.n_keypoints, 3, h, w)
+            d = x[:, XYZ_SLICE].unsqueeze(1) - kp
+            radial = torch.sqrt((d * d).sum(dim=2) + 1e-12) * self._diam_dm[oi].view(b, 1, 1, 1)
+            return {"radial": radial, "nocs": nocs}
         radial = g[:, : self.n_keypoints]
         radial = F.softplus(radial) if self.radial_activation == "softplus" else F.relu(radial)
-        return {"radial": radial, "nocs": g[:, self.n_keypoints:]}
+        return {"radial": radial, "nocs": nocs}
 
     def _check_input(self, x: torch.Tensor) -> None:
         if x.ndim != 4 or x.shape[1] != self.in_channels:
@@ -280,7 +310,8 @@ def count_parameters(model: nn.Module, trainable_only: bool = False) -> int:
     return sum(p.numel() for p in model.parameters() if p.requires_grad or not trainable_only)
 
 
-_CONFIG_KEYS = ("n_keypoints", "backbone", "n_objects", "in_channels", "decoder_width", "radial_activation")
+_CONFIG_KEYS = ("n_keypoints", "backbone", "n_objects", "in_channels", "decoder_width", "radial_activation", "head",
+                "diameters_mm")
 
 
 def network_config(model: RadialNet) -> dict[str, Any]:
@@ -288,7 +319,11 @@ def network_config(model: RadialNet) -> dict[str, Any]:
 
     ``pretrained`` is not stored: a checkpoint carries the weights themselves.
     """
-    return {k: getattr(model, k) for k in _CONFIG_KEYS}
+    names = {"head": "head_kind"}
+    cfg = {k: getattr(model, names.get(k, k)) for k in _CONFIG_KEYS}
+    if cfg["head"] == "radial":      # the paper's head: the configuration of networks before the option
+        del cfg["head"], cfg["diameters_mm"]
+    return cfg
 
 
 def build_network(config: dict[str, Any]) -> RadialNet:

@@ -12,7 +12,8 @@ S x S nearest-neighbour crop (:mod:`dltpose.learn.crop`) of the square box aroun
   depth from ``depth/IMID.png`` (quantised, mm), segmented by the object's visible mask (the
   EXR ``instance`` channel == gt_id + 1, which is what ``mask_visib/IMID_GTID.png`` holds);
 * targets (never augmented): from the EXR, on ``target_mask`` = GT visible mask AND EXR depth
-  > 0. ``radial`` in DECIMETRES (mm / 100). For objects whose models_info lists symmetries the
+  > 0 AND the (augmented) input mask AND input depth > 0, the pixels whose prediction inference
+  uses. ``radial`` in DECIMETRES (mm / 100). For objects whose models_info lists symmetries the
   radial channels are put in the symmetry-aware order ``perm = symmetric_order(keypoints, pairs,
   R_gt, t_gt)`` (within each symmetric pair the keypoint nearer the camera first), so the network
   learns that canonical order; at inference the predicted channel c is matched to keypoint c of
@@ -55,7 +56,8 @@ from dltpose.bop.images import read_depth, read_rgb
 from dltpose.bop.models_info import ModelInfo, load_models_info
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
 from dltpose.geometry.canonical_pose import target_pose
-from dltpose.learn.crop import CropInfo, apply_crop, backproject_crop, crop_box, crop_indices, normalise_input
+from dltpose.learn.crop import CropInfo, apply_crop, backproject_crop, crop_box, crop_indices
+from dltpose.learn.inputs import LEGACY_INPUT, check_input_mode, encode_crop
 from dltpose.errors import BopFormatError, DatasetNotFoundError, DltposeError
 from dltpose.geometry.keypoints import load_keypoints, symmetric_order
 
@@ -229,11 +231,13 @@ class InstanceDataset(Dataset):
 
     ``__getitem__(i)`` returns a dict of tensors (S = crop_size, N_k keypoints per object):
 
-    ``input`` (4, S, S) float32: segmented R, G, B in [0, 1] and normalised depth
-    (:func:`dltpose.learn.crop.normalise_input`); ``mask`` (1, S, S) float32: the input mask
+    ``input`` (C, S, S) float32: the encoding ``input_mode`` of :mod:`dltpose.learn.inputs`
+    (``"minmax"``: segmented R, G, B in [0, 1] and min-max normalised depth, C = 4; ``"xyz"``:
+    R, G, B and the metric camera-frame points, C = 6); ``mask`` (1, S, S) float32: the input mask
     (augmented); ``depth_mm`` (1, S, S) float32: the input depth crop in mm (augmented, not
-    masked); ``target_mask`` (1, S, S) float32: GT visible mask AND EXR depth > 0, where losses
-    apply; ``radial`` (N_k, S, S) float32 dm, in the symmetry-aware channel order, 0 off
+    masked); ``target_mask`` (1, S, S) float32: GT visible mask AND EXR depth > 0 AND the input
+    mask AND input depth > 0 (after augmentation: where inference would use the prediction),
+    where losses apply; ``radial`` (N_k, S, S) float32 dm, in the symmetry-aware channel order, 0 off
     target_mask; ``nocs`` (3, S, S) float32, 0 off target_mask; ``perm`` (N_k,) int64: the
     channel order applied (``radial[c]`` is keypoint ``perm[c]``); ``obj_id``, ``obj_index``
     (position in ``obj_ids``), ``index``, ``scene_id``, ``im_id``, ``gt_id`` int64 scalars;
@@ -249,13 +253,14 @@ class InstanceDataset(Dataset):
                  crop_size: int = 128, pad: float = 1.2, min_visib: float = 0.1,
                  augment: AugmentConfig | dict | None = None, seed: int = 0,
                  keypoints_dir: str | Path | None = None, scene_ids: Sequence[int] | None = None,
-                 cache_frames: int = 4):
+                 cache_frames: int = 4, input_mode: str = LEGACY_INPUT):
         self.dataset_dir = Path(dataset_dir)
         self.split = split
         self.split_dir = self.dataset_dir / split
         if int(seed) < 0:
             raise DltposeError(f"seed must be >= 0, got {seed}")
         self.crop_size, self.pad, self.seed, self.epoch = int(crop_size), float(pad), int(seed), 0
+        self.input_mode = check_input_mode(input_mode)
         self.specs = load_object_specs(self.dataset_dir, obj_ids, keypoints_dir)
         self.obj_ids = sorted(self.specs)
         nk = {len(s.keypoints) for s in self.specs.values()}
@@ -386,6 +391,10 @@ class InstanceDataset(Dataset):
         tmask, radial, nocs, perm, R_t, t_t = self._targets(index, f, info, visib)
         if rng is not None:
             rgb, depth, in_mask = self.augmenter(rgb, depth, in_mask, rng)
+        # The loss applies where inference uses the prediction: inside the mask the network is
+        # given, with depth (an eroded mask or a depth hole takes its pixels out of both).
+        tmask = tmask & in_mask & (depth > 0)
+        radial, nocs = radial * tmask[..., None], nocs * tmask[..., None]
 
         def chw(a: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(np.moveaxis(a, -1, 0), dtype=np.float32))
@@ -394,7 +403,8 @@ class InstanceDataset(Dataset):
             return torch.tensor(int(v), dtype=torch.int64)
 
         return {
-            "input": torch.from_numpy(normalise_input(rgb, depth, in_mask)),
+            "input": torch.from_numpy(encode_crop(rgb, depth, in_mask, info, K, self.specs[ref.obj_id].info.diameter_mm,
+                                                  self.input_mode)),
             "mask": torch.from_numpy(in_mask[None].astype(np.float32)),
             "depth_mm": torch.from_numpy(np.asarray(depth, dtype=np.float32)[None].copy()),
             "target_mask": torch.from_numpy(tmask[None].astype(np.float32)),

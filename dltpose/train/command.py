@@ -1,7 +1,7 @@
 """Train DLTPose's radial-map network on generated data.
 
     python -m dltpose.train --data DIR --dataset icbin [--split train_pbr] [--obj-ids 1,2 | --per-dataset]
-        [--backbone resnet18] [--decoder-width W] [--min-visib 0.1] [--mix-images 8] [--epochs E] [--batch-size B] [--crop-size 128] [--lr 1e-3]
+        [--backbone resnet18] [--decoder-width W] [--min-visib 0.1] [--mix-images 8] [--epochs E] [--batch-size B] [--crop-size 128] [--input xyz|minmax] [--lr 1e-3]
         [--val-fraction 0.1] [--workers K] [--seed S] [--max-steps N] [--pretrained FILE.pth]
         [--pseudo-symmetries auto|none|FILE.json] [--device auto|cpu|cuda[:N]] [--out RUN] [--resume]
 
@@ -32,6 +32,7 @@ import time
 from typing import Sequence
 
 from dltpose.cli import add_device_argument
+from dltpose.learn.inputs import INPUT_MODES
 from dltpose.train.loop import TrainConfig, train
 
 
@@ -59,6 +60,13 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
     ap.add_argument("--epochs", type=int, default=10)
     ap.add_argument("--batch-size", type=int, default=8)
     ap.add_argument("--crop-size", type=int, default=128, help="network input side, px (multiple of 32)")
+    ap.add_argument("--input", default="xyz", choices=tuple(INPUT_MODES),
+                    help="network input: xyz (RGB + metric camera-frame points, default) or minmax (the paper's "
+                         "RGB + min-max normalised depth)")
+    ap.add_argument("--head", default="radial", choices=("radial", "offsets"),
+                    help="radial: the head outputs the radial maps (the paper's); offsets: it outputs each keypoint's "
+                         "camera-frame position per pixel and the radial maps are their distances to the pixel's "
+                         "input point (needs --input xyz)")
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--patience", type=int, default=3, help="ReduceLROnPlateau patience, epochs")
     ap.add_argument("--val-fraction", type=float, default=0.1, help="fraction of scenes held out for validation")
@@ -67,6 +75,11 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
     ap.add_argument("--max-steps", type=int, help="at most this many steps per epoch")
     ap.add_argument("--pretrained", help="local torchvision ResNet state_dict (.pth) for the encoder")
     ap.add_argument("--pseudo-symmetries", default="none", help="none (default), auto, or a JSON file (see docs)")
+    ap.add_argument("--radial-twins", action="store_true", help="L_R takes the minimum over the pseudo-symmetries "
+                    "too, as L_P does (needs --pseudo-symmetries)")
+    ap.add_argument("--schedule", default="plateau", choices=("plateau", "cosine"),
+                    help="plateau: ReduceLROnPlateau on the validation loss (--patience); cosine: from --lr to 0 "
+                         "over all steps")
     ap.add_argument("--weights", type=float, nargs=3, default=[0.6, 0.2, 0.2], metavar=("L1", "L2", "L3"))
     ap.add_argument("--symmetric-weights", type=float, nargs=3, default=[1.0, 0.0, 0.0], metavar=("L1", "L2", "L3"))
     ap.add_argument("--no-augment", action="store_true")
@@ -78,10 +91,14 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
         ap.error("--epochs, --batch-size and --mix-images must be >= 1 and --crop-size a positive multiple of 32")
     if not 0.0 <= a.val_fraction < 1.0:
         ap.error(f"--val-fraction must be in [0, 1), got {a.val_fraction}")
+    if a.head == "offsets" and a.input != "xyz":
+        ap.error("--head offsets reads the pixel's camera-frame point: it needs --input xyz")
+    if a.radial_twins and a.pseudo_symmetries == "none":
+        ap.error("--radial-twins takes the minimum over the pseudo-symmetries: give --pseudo-symmetries auto or FILE.json")
     cfg = TrainConfig(data=a.data, dataset=a.dataset, split=a.split, obj_ids=a.obj_ids, per_dataset=a.per_dataset,
-                      backbone=a.backbone, decoder_width=a.decoder_width, min_visib=a.min_visib, mix_images=a.mix_images, epochs=a.epochs, batch_size=a.batch_size, crop_size=a.crop_size, lr=a.lr,
+                      backbone=a.backbone, decoder_width=a.decoder_width, min_visib=a.min_visib, mix_images=a.mix_images, epochs=a.epochs, batch_size=a.batch_size, crop_size=a.crop_size, input=a.input, head=a.head, lr=a.lr,
                       patience=a.patience, val_fraction=a.val_fraction, workers=a.workers, seed=a.seed,
-                      max_steps=a.max_steps, pretrained=a.pretrained, pseudo_symmetries=a.pseudo_symmetries,
+                      max_steps=a.max_steps, pretrained=a.pretrained, pseudo_symmetries=a.pseudo_symmetries, radial_twins=a.radial_twins, schedule=a.schedule,
                       weights=list(a.weights), symmetric_weights=list(a.symmetric_weights), augment=not a.no_augment,
                       device=a.device, out=a.out)
     return cfg, a.resume

@@ -20,6 +20,7 @@ from dltpose.cli import note
 from dltpose.errors import DatasetNotFoundError, DltposeError
 from dltpose.learn.augment import AugmentConfig
 from dltpose.learn.checkpoint import check_finite, load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from dltpose.learn.inputs import input_channels
 from dltpose.learn.losses import LossWeights, nocs_affines_from_rotations, stack_affines, total_loss
 from dltpose.learn.model_card import KIND, ModelCard, ObjectCard
 from dltpose.learn.network import build_network, count_parameters, network_config
@@ -42,6 +43,8 @@ class TrainConfig:
     epochs: int = 10
     batch_size: int = 8
     crop_size: int = 128
+    input: str = "xyz"                        # the network input encoding (dltpose.learn.inputs)
+    head: str = "radial"                      # "radial" (the paper's) or "offsets" (dltpose.learn.network)
     lr: float = 1e-3
     patience: int = 3
     val_fraction: float = 0.1
@@ -50,6 +53,8 @@ class TrainConfig:
     max_steps: int | None = None              # per epoch (quick runs and tests)
     pretrained: str | None = None
     pseudo_symmetries: str = "none"
+    radial_twins: bool = False                # L_R takes the minimum over the pseudo-symmetries too
+    schedule: str = "plateau"                 # "plateau" (ReduceLROnPlateau) or "cosine" (per step, to 0)
     weights: list[float] = field(default_factory=lambda: [0.6, 0.2, 0.2])
     symmetric_weights: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0])
     n_bins: int = 10
@@ -74,17 +79,37 @@ def _epoch_seed(seed: int, epoch: int) -> int:
     return int(np.random.SeedSequence([seed, epoch, 7]).generate_state(1)[0])
 
 
+class _Cosine:
+    """LR factor of step k of ``total``: half a cosine from 1 to 0 (a class, so the scheduler's
+    state_dict pickles it)."""
+
+    def __init__(self, total: int):
+        self.total = int(total)
+
+    def __call__(self, k: int) -> float:
+        return 0.5 * (1.0 + math.cos(math.pi * min(k, self.total) / self.total))
+
+
 # --- one model ----------------------------------------------------------------------------------
 
 def _tables(specs: dict, obj_ids: list[int], cfg: TrainConfig, pseudo: dict[int, np.ndarray]):
-    """Per object index: loss weights (n, 3) and NOCS affines (n, T, 3, 4) of L_P."""
+    """Per object index: loss weights (n, 3), NOCS affines (n, T, 3, 4) of L_P, and the tables of
+    L_R's twin minimum (``losses.total_loss``'s ``twins``, indexed by object) or None."""
     w = torch.stack([LossWeights.for_object(specs[o].symmetric, cfg.weights, cfg.symmetric_weights).as_tensor()
                      for o in obj_ids])
     aff = []
     for o in obj_ids:
         Ts = pseudo.get(o, np.zeros((0, 4, 4)))
         aff.append(nocs_affines_from_rotations(Ts, specs[o].info.min_mm, specs[o].info.size_mm))
-    return w, stack_affines(aff)
+    twins = None
+    if cfg.radial_twins:
+        # Symmetric objects keep plain L_R: their radial channels may be permuted (symmetric_order),
+        # while the twins' maps are in the stored keypoint order.
+        twins = {"use": torch.tensor([o in pseudo and len(pseudo[o]) > 0 and not specs[o].symmetric for o in obj_ids]),
+                 "box_min_mm": torch.tensor(np.stack([specs[o].info.min_mm for o in obj_ids]), dtype=torch.float32),
+                 "box_size_mm": torch.tensor(np.stack([specs[o].info.size_mm for o in obj_ids]), dtype=torch.float32),
+                 "keypoints_mm": torch.tensor(np.stack([specs[o].keypoints for o in obj_ids]), dtype=torch.float32)}
+    return w, stack_affines(aff), twins
 
 
 def _forward(model, batch, device, n_objects: int):
@@ -93,11 +118,12 @@ def _forward(model, batch, device, n_objects: int):
     return model(x, idx)
 
 
-def _loss(model, batch, device, n_objects, weights, affines, n_bins):
+def _loss(model, batch, device, n_objects, weights, affines, n_bins, twins=None):
     pred = _forward(model, batch, device, n_objects)
     oi = batch["obj_index"]
     tgt = {k: batch[k].to(device, non_blocking=True) for k in ("radial", "nocs", "target_mask")}
-    loss, parts = total_loss(pred, tgt, weights[oi].to(device), affines[oi].to(device), n_bins=n_bins)
+    tw = None if twins is None else {k: v[oi].to(device) for k, v in twins.items()}
+    loss, parts = total_loss(pred, tgt, weights[oi].to(device), affines[oi].to(device), n_bins=n_bins, twins=tw)
     return loss, parts, pred
 
 
@@ -115,12 +141,12 @@ def surface_error_image(pred_dm: torch.Tensor, target_dm: torch.Tensor, mask: to
     return out
 
 
-def _validate(model, loader, device, n_objects, weights, affines, n_bins, dist: Dist) -> float:
+def _validate(model, loader, device, n_objects, weights, affines, n_bins, dist: Dist, twins=None) -> float:
     model.eval()
     total, count = 0.0, 0
     with torch.no_grad():
         for batch in loader:
-            loss, _, _ = _loss(model, batch, device, n_objects, weights, affines, n_bins)
+            loss, _, _ = _loss(model, batch, device, n_objects, weights, affines, n_bins, twins)
             b = int(batch["input"].shape[0])
             total += float(loss) * b
             count += b
@@ -140,19 +166,28 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
     train_scenes, val_scenes = split_scenes(dataset_dir / cfg.split, cfg.val_fraction)
     train_ds = InstanceDataset(dataset_dir, cfg.split, obj_ids, crop_size=cfg.crop_size, min_visib=cfg.min_visib,
                                augment=AugmentConfig() if cfg.augment else None, seed=cfg.seed, scene_ids=train_scenes,
-                               cache_frames=max(4, cfg.mix_images))
+                               cache_frames=max(4, cfg.mix_images), input_mode=cfg.input)
     val_ds = InstanceDataset(dataset_dir, cfg.split, obj_ids, crop_size=cfg.crop_size, min_visib=cfg.min_visib,
-                             augment=None, seed=cfg.seed, scene_ids=val_scenes)
+                             augment=None, seed=cfg.seed, scene_ids=val_scenes, input_mode=cfg.input)
     specs = train_ds.specs
     pseudo = pseudo_symmetry_transforms(cfg.pseudo_symmetries, dataset_dir, specs)
-    weights, affines = _tables(specs, obj_ids, cfg, pseudo)
+    weights, affines, twins = _tables(specs, obj_ids, cfg, pseudo)
 
     torch.manual_seed(cfg.seed)
     net_cfg = {"n_keypoints": train_ds.num_keypoints, "backbone": cfg.backbone, "n_objects": len(obj_ids),
-               "decoder_width": cfg.decoder_width}
+               "decoder_width": cfg.decoder_width, "in_channels": input_channels(cfg.input)}
+    if cfg.head != "radial":
+        net_cfg.update(head=cfg.head, diameters_mm=[float(specs[o].info.diameter_mm) for o in obj_ids])
     model = build_network({**net_cfg, "pretrained": cfg.pretrained} if cfg.pretrained else net_cfg).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=0.1, patience=cfg.patience)
+    steps_per_epoch = math.ceil(len(train_ds) / max(1, dist.world) / cfg.batch_size)
+    if cfg.max_steps is not None:
+        steps_per_epoch = min(steps_per_epoch, cfg.max_steps)
+    if cfg.schedule == "cosine":
+        total_steps = max(1, steps_per_epoch * cfg.epochs)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, _Cosine(total_steps))
+    else:
+        sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=0.1, patience=cfg.patience)
     start_epoch, best, history, step = 0, math.inf, [], 0
     last = runs.last_checkpoint(out)
     if resume and last.is_file():
@@ -182,7 +217,7 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
         from torch.utils.tensorboard import SummaryWriter   # slow to import: only the writing rank needs it
         tb = SummaryWriter(str(out / "tb"))
         card = ModelCard(name=name, dataset=cfg.dataset, obj_ids=obj_ids, network=network_config(core),
-                         crop_size=cfg.crop_size, pad=train_ds.pad,
+                         crop_size=cfg.crop_size, pad=train_ds.pad, input=cfg.input,
                          objects={o: ObjectCard(specs[o].keypoints, list(specs[o].pairs), specs[o].symmetric,
                                                 specs[o].info.diameter_mm) for o in obj_ids},
                          parameters=count_parameters(core), train_scenes=train_scenes, val_scenes=val_scenes,
@@ -208,11 +243,13 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
         for i, batch in enumerate(loader):
             if i >= steps:
                 break
-            loss, parts, _ = _loss(ddp, batch, device, n_obj, weights, affines, cfg.n_bins)
+            loss, parts, _ = _loss(ddp, batch, device, n_obj, weights, affines, cfg.n_bins, twins)
             check_finite(loss, step, "training loss", hint="lower --lr or check the data")
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            if cfg.schedule == "cosine":
+                sched.step()
             step += 1
             seen += int(batch["input"].shape[0]) * dist.world
             lv = float(loss.detach())
@@ -225,9 +262,10 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
             bar.update(1)
         bar.close()
         val_loader = DataLoader(val_ds, sampler=val_sampler, **{**loader_kw, "num_workers": 0})
-        val = _validate(ddp, val_loader, device, n_obj, weights, affines, cfg.n_bins, dist)
+        val = _validate(ddp, val_loader, device, n_obj, weights, affines, cfg.n_bins, dist, twins)
         check_finite(val, step, "validation loss")
-        sched.step(val)
+        if cfg.schedule != "cosine":
+            sched.step(val)
         improved = val < best
         best = min(best, val)
         lr = opt.param_groups[0]["lr"]
