@@ -32,6 +32,13 @@ Architecture (after PVNet's ResNet encoder-decoder, as the DLTPose paper uses it
   +1 dm so that no unit starts dead. NOCS channels are linear (no activation): the NOCS losses
   pull them into [0, 1], and a sigmoid would saturate at the box faces. The head's weights start
   small (std 0.01) and its NOCS biases at 0.5, so every pixel starts near the box centre.
+* **Offsets head** (``head="offsets"``, our option, not the paper's): each object's group holds
+  ``3 N_k + 3`` channels, per pixel the N_k keypoints' camera-frame positions ``o_k`` (in object
+  diameters, relative to the crop's median point, like the ``"xyz"`` input) and the NOCS; the
+  radial map is ``diameter / 100 * |xyz(p) - o_k(p)|`` dm, with ``xyz(p)`` the pixel's input point
+  (input channels 3-5, :mod:`dltpose.learn.inputs`). A spatially constant ``o_k`` gives exact
+  distance fields, so the maps' within-crop variation comes from the measured geometry. Needs
+  the ``"xyz"`` input and ``diameters_mm`` (one per object).
 
 Decoder widths (output channels of the stages at strides 16, 8, 4, 2, 1): by default those of the
 encoder's skips ``(C_layer3, C_layer2, C_layer1, 64, 32)`` (ResNet-18/34: 256, 128, 64, 64, 32;
@@ -209,7 +216,8 @@ class RadialNet(nn.Module):
         return y
 
     def head_all(self, x: torch.Tensor) -> torch.Tensor:
-        """Raw head output for every object: (B, in_channels, H, W) -> (B, n_objects, N_k + 3, H, W).
+        """Raw head output for every object: (B, in_channels, H, W) -> (B, n_objects, group_channels, H, W)
+        (``group_channels`` = N_k + 3, or 3 N_k + 3 with the offsets head).
 
         No activation is applied (``forward`` applies it to the selected group).
         """
