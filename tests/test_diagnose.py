@@ -112,8 +112,8 @@ def test_mean_radius_and_network_mae_equal_an_independent_computation(diagnosis,
     from dltpose.infer.models import load_pose_models
     from dltpose.learn.samples import InstanceDataset
     doc, _ = diagnosis
-    ds = InstanceDataset(tiny_split / "icbin", "test", crop_size=CROP, augment=None)
     net = load_pose_models(tiny_run, torch.device("cpu"))
+    ds = InstanceDataset(tiny_split / "icbin", "test", crop_size=CROP, augment=None, input_mode=net[1].input_mode)
     for o in ("1", "2"):
         rows = doc["objects"][o]["predictors"]["mean-radius"]["per_instance"]
         abs_sum, n = np.zeros(4), 0
