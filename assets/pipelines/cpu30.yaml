@@ -7,7 +7,8 @@
 # Time on the 2-core machine, about 32 minutes: 2,000 pyrender frames with 2 workers ~3.5 min
 # (10.7 frames/s); 80 test frames ~20 s; training 14 epochs x 275 steps of batch 16 ~24 min
 # (0.38 s/step; --patience 1 lets the learning rate drop to 1e-4 inside the budget); inference
-# with and without ICP ~1.5 min; evaluation and report ~1 min. Its figures are in the README.
+# with and without ICP ~1.5 min; evaluation and report ~1 min. Its figures (with the paper's minmax
+# input, before the xyz default) are in docs/measurements.md.
 #
 # Keys not given here take the defaults listed in pipelines/config.py (SCHEMA).
 preset: cpu30
