@@ -17,7 +17,8 @@ from dltpose.bop.camera import load_scene_camera
 from dltpose.bop.gt_exr import read_gt_exr
 from dltpose.bop.images import read_depth, read_mask, read_rgb
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
-from dltpose.learn.crop import apply_crop, backproject_crop, crop_box, crop_indices, make_input
+from dltpose.learn.crop import apply_crop, backproject_crop, crop_box, crop_indices
+from dltpose.learn.inputs import encode_image
 from dltpose.learn.samples import (ImageGroupedSampler, InstanceDataset, complete_scenes, index_instances,
                              load_object_specs)
 from dltpose.errors import BopFormatError, DatasetNotFoundError, DltposeError
@@ -108,13 +109,13 @@ def test_input_is_segmented_and_normalised_by_hand():
     depth[mask_rest] = 850.0
     info = crop_indices((0.0, 0.0, 6.0), 6, 6, 6)           # identity crop
     assert info.src_cols.tolist() == list(range(6))
-    x = make_input(rgb, depth, mask, info)
+    x = encode_image(rgb, depth, mask, info, np.eye(3), 1.0, "minmax")
     assert x.shape == (4, 6, 6) and x.dtype == np.float32
     assert (x[:, ~mask] == 0).all()                          # segmented: 0 outside the mask
     assert np.allclose(x[0][mask], 1.0) and np.allclose(x[1][mask], 0.2) and np.allclose(x[2][mask], 0.4)
     assert x[3, 1, 1] == 0.0 and x[3, 2, 2] == 1.0 and x[3, 3, 3] == pytest.approx(0.5)
     assert x[3, 1, 2] == 0.0 and np.allclose(x[3][mask_rest], 0.25)
-    const = make_input(rgb, np.full((6, 6), 700.0, np.float32), mask, info)
+    const = encode_image(rgb, np.full((6, 6), 700.0, np.float32), mask, info, np.eye(3), 1.0, "minmax")
     assert np.allclose(const[3][mask], 0.5) and (const[3][~mask] == 0).all()
 
 
@@ -271,7 +272,7 @@ def test_samples_input_and_targets_against_independent_reads(data):
         info = crop_indices(crop_box(tr.mask, 1.2), S, *tr.mask.shape, tr.cam.K)
         assert np.array_equal(np_(s["src_rows"]), info.src_rows) and np.array_equal(np_(s["src_cols"]), info.src_cols)
         assert np.allclose(np_(s["K_crop"]), info.K_crop)
-        assert np.array_equal(np_(s["input"]), make_input(tr.rgb, tr.depth, tr.mask, info))
+        assert np.array_equal(np_(s["input"]), encode_image(tr.rgb, tr.depth, tr.mask, info, tr.cam.K, 1.0, "minmax"))
         assert np.array_equal(np_(s["mask"])[0], apply_crop(tr.mask, info, fill=False))
         # targets: radial in dm = ||p - k|| / 100 in the object frame of the target pose: the GT
         # pose for the carton; for the cup (continuous symmetry about z through the origin) the GT

@@ -161,15 +161,3 @@ def normalise_input(rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray) -> 
     out[3] = normalise_depth(depth_mm, m)
     out *= m[None]
     return out
-
-
-def make_input(rgb_uint8: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray, info: CropInfo) -> np.ndarray:
-    """The segmented network input (4, S, S) float32 of one object, from full-size arrays:
-    ``rgb_uint8`` (H, W, 3) RGB, ``depth_mm`` (H, W) mm (0 = no measurement), ``mask`` (H, W)
-    bool (the object's visible / detected mask), cropped by ``info``.
-
-    Channels 0-2: RGB / 255 in [0, 1]; channel 3: depth normalised to [0, 1] by the min and max
-    of the masked crop pixels with depth > 0 (constant depth -> 0.5; pixels without depth -> 0);
-    every channel is 0 outside the crop mask and where the crop leaves the image."""
-    rgb = apply_crop(rgb_uint8, info).astype(np.float32) / np.float32(255.0)
-    return normalise_input(rgb, apply_crop(depth_mm, info), apply_crop(mask, info, fill=False))

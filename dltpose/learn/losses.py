@@ -212,7 +212,7 @@ def twin_radial_loss(pred: torch.Tensor, nocs_target: torch.Tensor, mask: torch.
     the stored keypoint order (no symmetric channel permutation). With the identity alone it is
     L_R against the radial maps recomputed from the NOCS. ``reduction``: "none" (B,) or "mean".
     """
-    m = _check_pair(pred, pred, mask, None, "twin_radial_loss")
+    m = _check_pair(pred[:, :3], nocs_target, mask, 3, "twin_radial_loss")
     b, nk, h, w = pred.shape
     if affines.ndim != 4 or affines.shape[0] != b or affines.shape[2:] != (3, 4):
         raise ValueError(f"twin_radial_loss: affines must be ({b}, T, 3, 4), got {tuple(affines.shape)}")
@@ -228,7 +228,7 @@ def twin_radial_loss(pred: torch.Tensor, nocs_target: torch.Tensor, mask: torch.
     mflat = m.reshape(b, 1, h * w)
     weight = mflat.sum(dim=(1, 2))
     per_t = (err * mflat).sum(dim=2) / (weight.clamp_min(1e-12).unsqueeze(1) * nk)       # (B, T)
-    return _reduce(per_t.min(dim=1).values, weight, reduction) if reduction != "none" else per_t.min(dim=1).values
+    return _reduce(per_t.min(dim=1).values, weight, reduction)
 
 
 # --------------------------------------------------------------------------- affines

@@ -33,6 +33,7 @@ from typing import Sequence
 
 from dltpose.cli import add_device_argument
 from dltpose.learn.inputs import INPUT_MODES
+from dltpose.learn.network import HEADS
 from dltpose.train.loop import TrainConfig, train
 
 
@@ -63,7 +64,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
     ap.add_argument("--input", default="xyz", choices=tuple(INPUT_MODES),
                     help="network input: xyz (RGB + metric camera-frame points, default) or minmax (the paper's "
                          "RGB + min-max normalised depth)")
-    ap.add_argument("--head", default="radial", choices=("radial", "offsets"),
+    ap.add_argument("--head", default="radial", choices=HEADS,
                     help="radial: the head outputs the radial maps (the paper's); offsets: it outputs each keypoint's "
                          "camera-frame position per pixel and the radial maps are their distances to the pixel's "
                          "input point (needs --input xyz)")

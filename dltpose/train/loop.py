@@ -180,7 +180,9 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
         net_cfg.update(head=cfg.head, diameters_mm=[float(specs[o].info.diameter_mm) for o in obj_ids])
     model = build_network({**net_cfg, "pretrained": cfg.pretrained} if cfg.pretrained else net_cfg).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    steps_per_epoch = math.ceil(len(train_ds) / max(1, dist.world) / cfg.batch_size)
+    sampler = RankSlice(ImageGroupedSampler(train_ds, shuffle=True, seed=cfg.seed, images_per_group=cfg.mix_images),
+                        dist.rank, dist.world)
+    steps_per_epoch = math.ceil(len(sampler) / cfg.batch_size)       # len(loader): batches of the rank's slice
     if cfg.max_steps is not None:
         steps_per_epoch = min(steps_per_epoch, cfg.max_steps)
     if cfg.schedule == "cosine":
@@ -224,8 +226,6 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
                          config=asdict(cfg))
         card.save(runs.model_card_path(out))
 
-    sampler = RankSlice(ImageGroupedSampler(train_ds, shuffle=True, seed=cfg.seed, images_per_group=cfg.mix_images),
-                        dist.rank, dist.world)
     val_sampler = RankSlice(ImageGroupedSampler(val_ds, shuffle=False), dist.rank, dist.world)
     loader_kw = dict(batch_size=cfg.batch_size, num_workers=cfg.workers, pin_memory=device.type == "cuda",
                      persistent_workers=False)
@@ -235,7 +235,7 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
         sampler.set_epoch(epoch)
         train_ds.set_epoch(epoch)
         loader = DataLoader(train_ds, sampler=sampler, **loader_kw)
-        steps = len(loader) if cfg.max_steps is None else min(len(loader), cfg.max_steps)
+        steps = steps_per_epoch
         ddp.train()
         bar = tqdm(total=steps, desc=f"{name} epoch {epoch + 1}/{cfg.epochs}", unit="step", file=sys.stderr,
                    disable=None if dist.main else True)
