@@ -118,8 +118,7 @@ def main() -> None:
     samples = {i: ds[i] for g in groups for i in g}
     for i, s in samples.items():
         m, cam = sample_points(s, args.crop)
-        radial = np.empty_like(s["radial"].numpy())
-        radial[s["perm"].numpy()] = s["radial"].numpy()
+        radial = s["radial"].numpy()
         spec = ds.specs[int(s["obj_id"])]
         pose_from_radial(radial, m, cam, spec.keypoints, spec.info.diameter_mm, surfaces[spec.obj_id], True, 0, tm)
 

@@ -82,8 +82,7 @@ def prepare_dataset_dir(source: DatasetSource, out: Path, camera: CameraIntrinsi
             ks = load_keypoints(dst)       # a resumed run keeps the keypoints its radial maps use
         else:
             from dltpose.bop.models import load_model
-            ks = make_keypoints(load_model(source.model_path(obj_id)), "auto", seed=seed,
-                                symmetric=source.models_info[obj_id].is_symmetric)
+            ks = make_keypoints(load_model(source.model_path(obj_id)), "auto", seed=seed)
             ks.obj_id = obj_id
             save_keypoints(dst, ks)
         out_kp[obj_id] = ks.keypoints

@@ -1,15 +1,15 @@
-"""Keypoint methods, the symmetry-aware channel order, and the keypoints CLI."""
+"""Keypoint methods and the keypoints CLI."""
 from __future__ import annotations
 
 import json
 
 import numpy as np
 
-from conftest import random_rotations, run_module
+from conftest import run_module
 from dltpose.datasets.builtin_models import ICBIN_MODELS_DIR, make_coffee_cup, make_juice_carton
 from dltpose.pose.dlt import check_keypoints, solve_dlt
 from dltpose.geometry.keypoints import (amplification, bbox_keypoints, fps_keypoints, load_keypoints, make_keypoints,
-                               symmetric_keypoints, symmetric_order)
+                                        symmetric_keypoints)
 from dltpose.geometry.shape import oriented_bounding_box, sample_surface
 
 
@@ -30,42 +30,6 @@ def test_symmetric_keypoints_of_the_cup():
         assert abs(diff[2]) < 1e-6 and np.allclose(mid[:2], box.center[:2], atol=1e-6)
     edges = np.linalg.norm(k[:, None] - k[None], axis=2)[np.triu_indices(4, 1)]
     assert np.allclose(edges, edges[0])                       # a regular tetrahedron
-
-
-def test_symmetric_order_makes_twins_identical(rng):
-    """The cup has a pi symmetry S about the symmetric method's third OBB axis c. A pose and its
-    symmetric twin see the same surface; their raw radial targets differ, the ordered ones agree."""
-    cup = make_coffee_cup()
-    ks = symmetric_keypoints(cup)
-    k, pairs = ks.keypoints, ks.pairs
-    box = oriented_bounding_box(cup.vertices)
-    c = box.axes[:, 3 - sum(ks.params["planes"])]
-    S_R = 2.0 * np.outer(c, c) - np.eye(3)                    # rotation by pi about c ...
-    S_t = box.center - S_R @ box.center                       # ... through the OBB centre
-    assert np.allclose(k @ S_R.T + S_t, k[[1, 0, 3, 2]])      # S swaps each symmetric pair
-    p_obj = sample_surface(cup, 500, seed=5)                  # object points seen in pose 1
-    p_twin = (p_obj - S_t) @ S_R                              # the same surface points, S^-1 p
-    for R in random_rotations(rng, 20):
-        t = np.array([10.0, -20.0, 800.0])
-        R2, t2 = R @ S_R, R @ S_t + t                         # the twin pose (R, t) o S
-        assert np.allclose(p_twin @ R2.T + t2, p_obj @ R.T + t)   # identical camera-frame points
-        r1 = np.linalg.norm(p_obj[:, None] - k[None], axis=2)
-        r2 = np.linalg.norm(p_twin[:, None] - k[None], axis=2)
-        assert not np.allclose(r1, r2)                        # raw targets differ ...
-        o1 = r1[:, symmetric_order(k, pairs, R, t)]
-        o2 = r2[:, symmetric_order(k, pairs, R2, t2)]
-        assert np.allclose(o1, o2)                            # ... ordered ones are identical
-
-
-def test_symmetric_order_by_hand():
-    k = np.array([[0, 0, 100.0], [0, 0, -100.0], [100.0, 0, 0], [-100.0, 0, 0]])
-    t = np.array([0, 0, 1000.0])
-    pairs = [(0, 1), (2, 3)]
-    assert symmetric_order(k, pairs, np.eye(3), t).tolist() == [1, 0, 2, 3]   # k1 at z=900 is nearer
-    Ry = np.array([[0, 0, 1.0], [0, 1, 0], [-1.0, 0, 0]])     # x -> -z, z -> x
-    # k0, k1 go to x = +-100 at z = 1000 (a tie: stored order kept); k2 goes to z = 900 (nearer)
-    assert symmetric_order(k, pairs, Ry, t).tolist() == [0, 1, 2, 3]
-    assert symmetric_order(k, pairs, Ry.T, t).tolist() == [0, 1, 3, 2]      # now k3 is at z = 900
 
 
 def test_optimized_beats_fps_and_bbox_on_dlt_error():
@@ -102,8 +66,14 @@ def test_keypoints_cli(tmp_path):
     r = run_module("dltpose.keypoints", "--models", str(ICBIN_MODELS_DIR), "--method", "auto", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
     k1, k2 = load_keypoints(tmp_path / "obj_000001.json"), load_keypoints(tmp_path / "obj_000002.json")
-    assert k1.method == "symmetric" and k1.pairs == [(0, 1), (2, 3)]        # the cup has a symmetry
+    # the symmetric cup too: its targets use a canonical pose, so its keypoints need no pairs
+    assert k1.method == "optimized" and not k1.pairs
     assert k2.method == "optimized" and not k2.pairs
+    r = run_module("dltpose.keypoints", "--models", str(ICBIN_MODELS_DIR), "--method", "symmetric",
+                   "--out", str(tmp_path / "alg1"))
+    assert r.returncode == 0, r.stderr
+    k1 = load_keypoints(tmp_path / "alg1" / "obj_000001.json")
+    assert k1.method == "symmetric" and k1.pairs == [(0, 1), (2, 3)]
     raw = json.loads((tmp_path / "obj_000002.json").read_text())
     assert raw["units"] == "mm" and raw["frame"] == "object" and raw["params"]["seed"] == 0
     base = raw["params"]["baseline_amplification"]

@@ -22,7 +22,7 @@ from dltpose.learn.inputs import encode_image
 from dltpose.learn.samples import (ImageGroupedSampler, InstanceDataset, complete_scenes, index_instances,
                              load_object_specs)
 from dltpose.errors import BopFormatError, DatasetNotFoundError, DltposeError
-from dltpose.geometry.keypoints import KeypointSet, load_keypoints, save_keypoints, symmetric_order
+from dltpose.geometry.keypoints import KeypointSet, load_keypoints, save_keypoints
 
 S = 32   # crop size used on the tiny split (its images are 160 x 120)
 
@@ -227,16 +227,6 @@ class Truth:
         d = np.linalg.norm(p[:, :, None, :] - keypoints[None, None], axis=-1)
         return d * tmask[..., None], tmask
 
-    def nearer_first(self, keypoints: np.ndarray, pairs, R=None, t=None) -> list[int]:
-        R = self.pose.R if R is None else R
-        t = self.pose.t_mm if t is None else t
-        cam = keypoints @ R.T + t
-        perm = list(range(len(keypoints)))
-        for a, b in pairs:
-            if np.linalg.norm(cam[b]) < np.linalg.norm(cam[a]):
-                perm[a], perm[b] = b, a
-        return perm
-
 
 def np_(t: torch.Tensor) -> np.ndarray:
     return t.numpy()
@@ -254,7 +244,7 @@ def test_index_follows_scene_gt_info(data):
 def test_objects_keypoints_and_symmetry(data):
     specs = load_object_specs(data)
     assert sorted(specs) == [1, 2]
-    assert specs[1].symmetric and specs[1].pairs == [(0, 1), (2, 3)]     # the cup: continuous symmetry
+    assert specs[1].symmetric and specs[1].pairs == []                   # the cup: continuous symmetry
     assert not specs[2].symmetric and specs[2].pairs == []               # the carton
     assert np.array_equal(specs[2].keypoints, load_keypoints(data / "keypoints" / "obj_000002.json").keypoints)
 
@@ -290,7 +280,6 @@ def test_samples_input_and_targets_against_independent_reads(data):
             assert np.allclose(R_t, tr.pose.R, atol=1e-6) and np.allclose(t_t, tr.pose.t_mm, atol=1e-4)
         radial, tmask = tr.radial_mm(info.src_rows, info.src_cols, spec.keypoints, R_t, t_t)
         assert np.array_equal(np_(s["target_mask"])[0], tmask) and tmask.sum() > 0
-        assert np_(s["perm"]).tolist() == [0, 1, 2, 3]        # no pair swaps: none of these is discrete
         assert np.allclose(np_(s["radial"]), np.moveaxis(radial, -1, 0) / 100.0, rtol=1e-4, atol=1e-4)
         # NOCS of the same points, 0 off the target mask; the visible pixels lie inside the unit box
         nocs = np_(s["nocs"])
@@ -314,33 +303,39 @@ def test_cup_targets_do_not_depend_on_the_unseen_turn_about_its_axis(data, monke
         assert not np.allclose(np_(sa["R_gt"]), np_(sb["R_gt"]), atol=1e-3)
         assert np.allclose(np_(sa["radial"]), np_(sb["radial"]), atol=1e-4)
         assert np.allclose(np_(sa["nocs"]), np_(sb["nocs"]), atol=1e-5)
-    # the same turn with the continuous symmetry removed from models_info does change them (not
-    # for every instance: where the turn leaves the nearer-first channel order as it was, the maps
-    # read from the EXR stay the same)
+    # with the continuous symmetry removed from models_info the targets' pose is the recorded one,
+    # which the turn changes
     for ds in (a, b):
         monkeypatch.setattr(ds.specs[1].info, "symmetries_continuous", [])
-    assert any(not np.allclose(np_(a[i]["radial"]), np_(b[i]["radial"]), atol=1e-2) for i in range(len(a)))
+    assert all(not np.allclose(np_(a[i]["R_target"]), np_(b[i]["R_target"]), atol=1e-3) for i in range(len(a)))
 
 
-def test_discrete_symmetry_orders_pairs_nearer_first(data, monkeypatch):
-    """With a discrete symmetry instead (a half turn about z, which swaps both keypoint pairs of
-    the cup), the channels of each pair come nearer the camera first, targets in the GT frame."""
-    ds = InstanceDataset(data, "train_pbr", [1], crop_size=S)
-    spec = ds.specs[1]
-    monkeypatch.setattr(spec.info, "symmetries_continuous", [])
-    monkeypatch.setattr(spec.info, "symmetries_discrete", [np.diag([-1.0, -1.0, 1.0, 1.0])])
-    permuted = 0
-    for i in range(len(ds)):
-        s, ref = ds[i], ds.refs[i]
+def test_discrete_symmetry_targets_use_the_canonical_twin(data, monkeypatch):
+    """With a discrete symmetry instead (a half-turn H about the cup's z axis), the targets come from
+    whichever of R and R H has the larger trace (the twin nearest the camera axes), recomputed from
+    the EXR depth; recording every pose as its twin (the same images) changes no target."""
+    H = np.diag([-1.0, -1.0, 1.0])
+    a = InstanceDataset(data, "train_pbr", [1], crop_size=S)
+    b = InstanceDataset(data, "train_pbr", [1], crop_size=S)
+    for ds in (a, b):
+        monkeypatch.setattr(ds.specs[1].info, "symmetries_continuous", [])
+        monkeypatch.setattr(ds.specs[1].info, "symmetries_discrete", [np.diag([-1.0, -1.0, 1.0, 1.0])])
+    for i in range(len(b)):
+        b._R[i] = b._R[i] @ H
+    b._from_exr[1] = False        # its EXR holds the maps of the poses a records, not of the twins
+    twins = 0
+    for i in range(len(a)):
+        sa, sb, ref = a[i], b[i], a.refs[i]
         tr = Truth(data, ref.scene_id, ref.im_id, ref.gt_id)
-        perm = tr.nearer_first(spec.keypoints, spec.pairs)
-        assert np_(s["perm"]).tolist() == perm
-        assert perm == symmetric_order(spec.keypoints, spec.pairs, tr.pose.R, tr.pose.t_mm).tolist()
-        permuted += perm != [0, 1, 2, 3]
+        R = tr.pose.R if np.trace(tr.pose.R) >= np.trace(tr.pose.R @ H) else tr.pose.R @ H
+        twins += R is not tr.pose.R
+        assert np.allclose(np_(sa["R_target"]), R, atol=1e-6)
         info = crop_indices(crop_box(tr.mask, 1.2), S, *tr.mask.shape, tr.cam.K)
-        radial, _ = tr.radial_mm(info.src_rows, info.src_cols, spec.keypoints)
-        assert np.allclose(np_(s["radial"]), np.moveaxis(radial[..., perm], -1, 0) / 100.0, rtol=1e-5, atol=1e-5)
-    assert permuted >= 1          # the order really reorders some instances
+        radial, _ = tr.radial_mm(info.src_rows, info.src_cols, a.specs[1].keypoints, R, tr.pose.t_mm)
+        assert np.allclose(np_(sa["radial"]), np.moveaxis(radial, -1, 0) / 100.0, rtol=1e-5, atol=1e-5)
+        assert np.abs(np_(sb["radial"]) - np_(sa["radial"])).max() < 1e-4        # dm: EXR against recomputed
+        assert np.abs(np_(sb["nocs"]) - np_(sa["nocs"])).max() < 1e-4
+    assert 0 < twins < len(a)       # both twins are chosen for some instances
 
 
 def test_other_keypoints_are_recomputed_exactly(data, tmp_path):
@@ -360,28 +355,8 @@ def test_other_keypoints_are_recomputed_exactly(data, tmp_path):
                                  new[ref.obj_id])
         info = crop_indices(crop_box(tr.mask), S, *tr.mask.shape, tr.cam.K)
         expect = np.moveaxis(apply_crop(full, info), -1, 0) / 100.0
-        assert s["radial"].shape == (5, S, S) and np_(s["perm"]).tolist() == list(range(5))
+        assert s["radial"].shape == (5, S, S)
         assert np.allclose(np_(s["radial"]), expect, rtol=1e-6, atol=1e-6)
-
-
-def test_symmetric_order_does_not_depend_on_the_stored_pair_order(data, tmp_path, monkeypatch):
-    """Swapping the cup's stored keypoints 0 <-> 1 (recomputed path) gives the same targets as the
-    EXR (rendered order) after the nearer-first reordering."""
-    kdir = tmp_path / "swapped"
-    ks = load_keypoints(data / "keypoints" / "obj_000001.json")
-    ks.keypoints = ks.keypoints[[1, 0, 2, 3]]
-    save_keypoints(kdir / "obj_000001.json", ks)
-    save_keypoints(kdir / "obj_000002.json", load_keypoints(data / "keypoints" / "obj_000002.json"))
-    a = InstanceDataset(data, "train_pbr", [1], crop_size=S)
-    b = InstanceDataset(data, "train_pbr", [1], crop_size=S, keypoints_dir=kdir)
-    assert a._from_exr[1] and not b._from_exr[1]
-    for ds in (a, b):      # a discrete symmetry, so that the pair order applies (see above)
-        monkeypatch.setattr(ds.specs[1].info, "symmetries_continuous", [])
-        monkeypatch.setattr(ds.specs[1].info, "symmetries_discrete", [np.diag([-1.0, -1.0, 1.0, 1.0])])
-    for i in range(len(a)):
-        sa, sb = a[i], b[i]
-        assert np_(sa["perm"])[:2].tolist() != np_(sb["perm"])[:2].tolist()
-        assert np.allclose(np_(sa["radial"]), np_(sb["radial"]), rtol=1e-5, atol=1e-5)
 
 
 def test_augmentation_is_reproducible_and_leaves_targets_exact(data):
@@ -407,13 +382,12 @@ def test_augmentation_is_reproducible_and_leaves_targets_exact(data):
         spec = a.specs[ref.obj_id]
         radial, tmask = tr.radial_mm(np_(s["src_rows"]), np_(s["src_cols"]), spec.keypoints,
                                      np_(s["R_target"]).astype(np.float64), np_(s["t_target_mm"]).astype(np.float64))
-        perm = np_(s["perm"])
         # the loss goes where inference uses the prediction: the exact GT mask within the
         # augmented input mask, where the augmented depth is measured
         used = tmask & (np_(s["mask"])[0] > 0) & (np_(s["depth_mm"])[0] > 0)
         assert np.array_equal(np_(s["target_mask"])[0], used)
         narrowed += int(used.sum() < tmask.sum())
-        assert np.allclose(np_(s["radial"]), np.moveaxis(radial[..., perm] * used[..., None], -1, 0) / 100,
+        assert np.allclose(np_(s["radial"]), np.moveaxis(radial * used[..., None], -1, 0) / 100,
                            rtol=1e-5, atol=1e-5)
         mask_changed += not torch.equal(s["mask"], plain[i]["mask"])
         assert not torch.equal(s["input"], plain[i]["input"])

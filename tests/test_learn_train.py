@@ -100,8 +100,7 @@ def test_torchrun_ddp_on_cpu_with_two_processes(data, tmp_path):
 
 def exact_pose_stage(data: Path, obj_id: int, n: int = 3):
     """Up to n samples of ``obj_id`` with >= 150 target pixels, each with the pose stage (DLT +
-    RANSAC + ICP) run on its exact radial targets put back in the stored keypoint order:
-    yields (sample, (R, t, ratio, R0, t0, ...)). At least one is required."""
+    RANSAC + ICP) run on its exact radial targets: yields (sample, (R, t, ratio, R0, t0, ...)). At least one is required."""
     from dltpose.learn.crop import CropInfo, backproject_crop
     from dltpose.learn.samples import InstanceDataset
     from dltpose.infer import load_surfaces, pose_from_radial
@@ -117,8 +116,7 @@ def exact_pose_stage(data: Path, obj_id: int, n: int = 3):
         depth = s["depth_mm"][0].numpy()
         info = CropInfo(s["src_rows"].numpy(), s["src_cols"].numpy(), np.zeros(4), s["K_crop"].numpy(), 64)
         cam = backproject_crop(depth, info, s["K"].numpy().astype(np.float64))
-        radial = np.empty_like(s["radial"].numpy())
-        radial[s["perm"].numpy()] = s["radial"].numpy()            # back to the stored keypoint order
+        radial = s["radial"].numpy()
         tm = dict.fromkeys(("dlt", "ransac", "icp"), 0.0)
         yield s, pose_from_radial(radial, m & (depth > 0), cam, spec.keypoints, spec.info.diameter_mm,
                                   surf[obj_id], True, 0, tm)

@@ -50,7 +50,7 @@ def simulate(args) -> int:
     for obj_id in src.obj_ids:
         mesh = load_model(src.model_path(obj_id))
         info = src.models_info[obj_id]
-        ks = make_keypoints(mesh, "auto", seed=args.seed, symmetric=info.is_symmetric)
+        ks = make_keypoints(mesh, "auto", seed=args.seed)
         p = sample_surface(mesh, 20000, seed=args.seed)
         r = np.linalg.norm(p[:, None] - ks.keypoints[None], axis=2)
         r = r + np.random.default_rng(args.seed).normal(size=r.shape) * args.sigma

@@ -1,4 +1,4 @@
-"""Keypoints for the radial maps, in the object frame (mm), and the symmetry-aware channel order.
+"""Keypoints for the radial maps, in the object frame (mm).
 
     python -m dltpose.keypoints --models DIR --method {auto,symmetric,optimized,fps,bbox} [--num N] --out DIR
 
@@ -23,10 +23,16 @@ Methods:
   minimum distance apart, from several seeded starts.
 * ``fps``: farthest point sampling on the surface; ``bbox``: OBB corners (a tetrahedron of
   alternate corners for 4), then the other corners, then the centre.
-* ``auto``: ``symmetric`` for objects whose models_info lists symmetries, else ``optimized``.
+* ``auto``: ``optimized`` for every object, symmetric or not.
 
-``symmetric_order(keypoints, pairs, R, t)`` gives the channel permutation that puts, within each
-symmetric pair, the keypoint nearer the camera origin first (paper Fig. 3).
+Symmetric objects need no keypoint structure: their training targets come from a canonical
+symmetric pose (:func:`dltpose.geometry.canonical_pose.target_pose`), which makes any keypoints'
+radial maps consistent across the symmetric twins of a view, so the keypoints are placed by the
+DLT's noise amplification like everyone else's. The paper instead orders each symmetric pair's
+channels nearer-the-camera first (its Fig. 3); ordering each pair on its own mirrors the DLT's
+points whenever one pair swaps and the other does not, so that ordering is not used. Algorithm 1
+stays available (``--method symmetric``); its ``symmetric_pairs`` are recorded in the keypoint
+file as a description of the placement.
 """
 from __future__ import annotations
 
@@ -41,9 +47,8 @@ from scipy.optimize import minimize
 from scipy.spatial import cKDTree
 
 from dltpose.bop.fileio import load_json, write_text_atomic
-from dltpose.bop.layout import keypoints_path, model_ids, model_path, models_info_path
+from dltpose.bop.layout import keypoints_path, model_ids, model_path
 from dltpose.bop.models import load_model
-from dltpose.bop.models_info import load_models_info
 from dltpose.bop.ply import Mesh
 from dltpose.cli import run_cli
 from dltpose.errors import BopFormatError
@@ -59,8 +64,8 @@ EVAL_SAMPLES = 2000     # samples for the reported amplification
 class KeypointSet:
     """Keypoints (N_k, 3) mm in the object frame with how they were made.
 
-    ``pairs``: index pairs of symmetric keypoints (symmetric method), used by
-    :func:`symmetric_order`; ``amplification``: mean GDOP over the surface (mm per mm)."""
+    ``pairs``: index pairs of mirror-symmetric keypoints (the symmetric method's placement, a
+    record only); ``amplification``: mean GDOP over the surface (mm per mm)."""
     keypoints: np.ndarray
     method: str
     params: dict[str, Any] = field(default_factory=dict)
@@ -222,10 +227,10 @@ def optimized_keypoints(mesh: Mesh, num: int = 4, seed: int = 0, margin: float =
                                          "min_separation": min_separation, "starts": starts, "samples": samples})
 
 
-def make_keypoints(mesh: Mesh, method: str, num: int = 4, seed: int = 0, symmetric: bool = False) -> KeypointSet:
-    """Keypoints of one mesh by ``method`` (``auto`` picks by ``symmetric``), with amplification."""
+def make_keypoints(mesh: Mesh, method: str, num: int = 4, seed: int = 0) -> KeypointSet:
+    """Keypoints of one mesh by ``method`` (``auto``: ``optimized``), with amplification."""
     if method == "auto":
-        method = "symmetric" if symmetric else "optimized"
+        method = "optimized"
     if method == "symmetric":
         if num != 4:
             raise ValueError("the symmetric method makes exactly 4 keypoints (two symmetric pairs)")
@@ -242,22 +247,6 @@ def make_keypoints(mesh: Mesh, method: str, num: int = 4, seed: int = 0, symmetr
     return ks
 
 
-# --- channel order ---------------------------------------------------------------------------
-
-def symmetric_order(keypoints: np.ndarray, pairs: Sequence[tuple[int, int]], R: np.ndarray, t: np.ndarray
-                    ) -> np.ndarray:
-    """Channel permutation (N_k,) int: within each symmetric pair, the keypoint nearer the camera
-    origin under the pose (R, t mm; model -> camera) comes first; other channels stay in place.
-    Apply as ``radii[..., perm]``. Ties keep the stored order."""
-    k = np.asarray(keypoints, dtype=np.float64)
-    dist = np.linalg.norm(k @ np.asarray(R, dtype=np.float64).T + np.asarray(t, dtype=np.float64).reshape(1, 3), axis=1)
-    perm = np.arange(len(k))
-    for i, j in pairs:
-        if dist[j] < dist[i]:
-            perm[i], perm[j] = j, i
-    return perm
-
-
 # --- CLI --------------------------------------------------------------------------------------
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -265,7 +254,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  description="Keypoints (mm, object frame) for each model of a folder, one JSON file each.")
     ap.add_argument("--models", required=True, type=Path, help="folder of obj_OBJID.ply models (mm)")
     ap.add_argument("--method", default="auto", choices=METHODS,
-                    help="auto: symmetric for objects with symmetries in models_info.json, else optimized")
+                    help="auto: optimized, for symmetric objects too (their targets use a canonical symmetric pose)")
     ap.add_argument("--num", type=int, default=4, help="keypoints per object (>= 4; symmetric: exactly 4)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True, type=Path, help="output folder for obj_OBJID.json")
@@ -275,13 +264,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ids = model_ids(args.models)
     if not ids:
         raise BopFormatError(args.models, None, "no object models (obj_OBJID.ply) in this folder")
-    info_path = models_info_path(args.models)
-    infos = load_models_info(info_path) if info_path.is_file() else {}
     print(f"{'obj_id':>6} {'method':<10} {'amplification (mm/mm)':>22}  file")
     for obj_id in ids:
         mesh = load_model(model_path(args.models, obj_id))
-        sym = obj_id in infos and infos[obj_id].is_symmetric
-        ks = make_keypoints(mesh, args.method, args.num, args.seed, symmetric=sym)
+        ks = make_keypoints(mesh, args.method, args.num, args.seed)
         ks.obj_id = obj_id
         extra = ""
         if ks.method == "optimized":   # report what it reached beside the two baselines

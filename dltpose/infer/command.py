@@ -6,7 +6,7 @@
     python -m dltpose.infer --oracle-radial --data DIR --dataset icbin --split test [--crop-size 128] ...
 
 ``--oracle-radial`` replaces the network by the split's training targets (the radial maps of
-``gt/IMID.exr``, through the channel order, canonical pose and units training applies) with the
+``gt/IMID.exr``, through the canonical symmetric pose and units training applies) with the
 ground-truth masks, and needs no trained run: the rest of the pose stage runs unchanged, so its
 scores are the pose stage's upper bound and a check that targets and pose stage agree.
 

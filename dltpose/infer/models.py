@@ -68,7 +68,7 @@ class PoseModel(RadialModel):
 class OracleRadial(RadialModel):
     """The radial maps a perfect network would output: each instance's training target, read from
     the split's ``gt/IMID.exr`` through :meth:`dltpose.learn.samples.InstanceDataset.radial_target`
-    (the same channel order, canonical pose and units as training). Needs ground-truth detections
+    (the same canonical symmetric pose and units as training). Needs ground-truth detections
     (their ``gt_id``) and the image they come from."""
     targets: InstanceDataset = None
 

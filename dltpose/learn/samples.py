@@ -13,17 +13,12 @@ S x S nearest-neighbour crop (:mod:`dltpose.learn.crop`) of the square box aroun
   EXR ``instance`` channel == gt_id + 1, which is what ``mask_visib/IMID_GTID.png`` holds);
 * targets (never augmented): from the EXR, on ``target_mask`` = GT visible mask AND EXR depth
   > 0 AND the (augmented) input mask AND input depth > 0, the pixels whose prediction inference
-  uses. ``radial`` in DECIMETRES (mm / 100). For objects whose models_info lists symmetries the
-  radial channels are put in the symmetry-aware order ``perm = symmetric_order(keypoints, pairs,
-  R_gt, t_gt)`` (within each symmetric pair the keypoint nearer the camera first), so the network
-  learns that canonical order; at inference the predicted channel c is matched to keypoint c of
-  the stored keypoint file and the DLT recovers a pose equivalent under the symmetry. Other
-  objects (or symmetric ones whose keypoints have no pairs) keep the stored order.
-* objects with a **continuous** symmetry (models_info ``symmetries_continuous``): radial and NOCS
-  targets come from the canonical pose of :mod:`dltpose.geometry.canonical_pose` (the recorded pose turned
-  about the axis so that the camera lies in a fixed half-plane of the model frame), recomputed from
-  the EXR depth, in the stored channel order. The recorded pose's maps depend on a rotation that
-  no image shows; the canonical pose's are a function of the view.
+  uses. ``radial`` in DECIMETRES (mm / 100), in the stored keypoint order.
+* objects with symmetries (models_info ``symmetries_discrete`` and/or ``symmetries_continuous``):
+  radial and NOCS targets come from the canonical symmetric pose of
+  :func:`dltpose.geometry.canonical_pose.target_pose` (the one twin of the recorded pose that a
+  fixed rule picks from the view), recomputed from the EXR depth. The recorded pose's maps depend
+  on which twin was recorded, which no image shows; the canonical pose's are a function of the view.
 
 Radial targets come from the EXR's ``radial.*`` channels when the dataset's keypoints are the
 ones the EXR was written with (``DIR/DATASET/keypoints/obj_*.json``); with another
@@ -55,11 +50,11 @@ from dltpose.bop.gt_exr import GtFrame, read_gt_exr
 from dltpose.bop.images import read_depth, read_rgb
 from dltpose.bop.models_info import ModelInfo, load_models_info
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
-from dltpose.geometry.canonical_pose import target_pose
+from dltpose.geometry.canonical_pose import SymmetryGroupError, symmetry_group, target_pose
 from dltpose.learn.crop import CropInfo, apply_crop, backproject_crop, crop_box, crop_indices
 from dltpose.learn.inputs import LEGACY_INPUT, check_input_mode, encode_crop
 from dltpose.errors import BopFormatError, DatasetNotFoundError, DltposeError
-from dltpose.geometry.keypoints import load_keypoints, symmetric_order
+from dltpose.geometry.keypoints import load_keypoints
 
 RADIAL_UNIT_MM = 100.0      # radial targets are mm / 100 = decimetres
 
@@ -68,32 +63,19 @@ RADIAL_UNIT_MM = 100.0      # radial targets are mm / 100 = decimetres
 
 @dataclass
 class ObjectSpec:
-    """One object: ``keypoints`` (N_k, 3) mm in the object frame, ``pairs`` (symmetric keypoint
-    index pairs of the KeypointSet), ``symmetric`` (models_info lists symmetries), ``info``."""
+    """One object: ``keypoints`` (N_k, 3) mm in the object frame, ``pairs`` (the keypoint file's
+    symmetric pairs, a record of how Algorithm 1 placed them; targets do not use them),
+    ``symmetric`` (models_info lists symmetries), ``info``."""
     obj_id: int
     keypoints: np.ndarray
     pairs: list[tuple[int, int]]
     symmetric: bool
     info: ModelInfo
 
-    @property
-    def continuous(self) -> bool:
-        """True when models_info lists a continuous symmetry (targets use the canonical pose)."""
-        return bool(self.info.symmetries_continuous)
-
     def target_pose(self, R: np.ndarray, t_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The pose the dense targets are computed with
         (:func:`dltpose.geometry.canonical_pose.target_pose`). Model -> camera, mm."""
         return target_pose(self.info, R, t_mm)
-
-    def channel_order(self, R: np.ndarray, t_mm: np.ndarray) -> np.ndarray:
-        """(N_k,) permutation of the radial channels for the target pose (R, t_mm):
-        symmetric_order for symmetric objects with keypoint pairs, else the identity. Objects with
-        a continuous symmetry keep the identity: their canonical pose already fixes the targets,
-        and swapping one pair alone would mirror the DLT's points."""
-        if self.symmetric and self.pairs and not self.continuous:
-            return symmetric_order(self.keypoints, self.pairs, R, t_mm)
-        return np.arange(len(self.keypoints))
 
 
 def load_object_specs(dataset_dir: str | Path, obj_ids: Sequence[int] | None = None,
@@ -111,6 +93,10 @@ def load_object_specs(dataset_dir: str | Path, obj_ids: Sequence[int] | None = N
         if obj_id not in infos:
             raise BopFormatError(info_path, f"object {obj_id}", f"missing (objects listed: {sorted(infos)})")
         ks = load_keypoints(layout.keypoints_path(kdir, obj_id))
+        try:
+            symmetry_group(infos[obj_id])
+        except SymmetryGroupError as e:
+            raise BopFormatError(info_path, f"object {obj_id} symmetries", str(e)) from None
         out[obj_id] = ObjectSpec(obj_id, ks.keypoints, list(ks.pairs), infos[obj_id].is_symmetric, infos[obj_id])
     return out
 
@@ -237,14 +223,13 @@ class InstanceDataset(Dataset):
     (augmented); ``depth_mm`` (1, S, S) float32: the input depth crop in mm (augmented, not
     masked); ``target_mask`` (1, S, S) float32: GT visible mask AND EXR depth > 0 AND the input
     mask AND input depth > 0 (after augmentation: where inference would use the prediction),
-    where losses apply; ``radial`` (N_k, S, S) float32 dm, in the symmetry-aware channel order, 0 off
-    target_mask; ``nocs`` (3, S, S) float32, 0 off target_mask; ``perm`` (N_k,) int64: the
-    channel order applied (``radial[c]`` is keypoint ``perm[c]``); ``obj_id``, ``obj_index``
+    where losses apply; ``radial`` (N_k, S, S) float32 dm (channel c: keypoint c), 0 off
+    target_mask; ``nocs`` (3, S, S) float32, 0 off target_mask; ``obj_id``, ``obj_index``
     (position in ``obj_ids``), ``index``, ``scene_id``, ``im_id``, ``gt_id`` int64 scalars;
     ``K`` (3, 3) and ``K_crop`` (3, 3) float32 px; ``src_rows``, ``src_cols`` (S,) int64 (-1
     outside the image); ``R_gt`` (3, 3) and ``t_gt_mm`` (3,) float32 (model -> camera, mm);
-    ``R_target``, ``t_target_mm``: the pose the targets were computed with (the canonical one for
-    continuous symmetries, else the GT pose).
+    ``R_target``, ``t_target_mm``: the pose the targets were computed with (the canonical
+    symmetric pose of symmetric objects, else the GT pose).
 
     All shapes are fixed, so torch's default collate batches them.
     """
@@ -318,13 +303,14 @@ class InstanceDataset(Dataset):
         return f
 
     def _targets_mm(self, f: Frame, ref: InstanceRef, info: CropInfo, tmask: np.ndarray, K: np.ndarray,
-                    R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                    R: np.ndarray, t: np.ndarray, recorded: bool) -> tuple[np.ndarray, np.ndarray]:
         """(S, S, N_k) float32 radial map mm in the stored keypoint order and (S, S, 3) NOCS, both
         0 off ``tmask``, for the target pose (R, t mm). Read from the EXR when it holds exactly
-        these (the recorded pose and the rendered keypoints), else recomputed from its depth."""
+        these (``recorded``: the target pose is the recorded one, and the rendered keypoints),
+        else recomputed from its depth."""
         spec = self.specs[ref.obj_id]
         S = info.size
-        if self._from_exr[ref.obj_id] and not spec.continuous:
+        if self._from_exr[ref.obj_id] and recorded:
             if f.gt.radial_mm.shape[2] != len(spec.keypoints):
                 exr = layout.gt_exr_path(layout.scene_dir(self.split_dir, ref.scene_id), ref.im_id)
                 raise BopFormatError(exr, "channels 'radial.*'", f"{f.gt.radial_mm.shape[2]} channels, but "
@@ -349,26 +335,26 @@ class InstanceDataset(Dataset):
 
     def _targets(self, index: int, f: Frame, info: CropInfo, visib: np.ndarray):
         """The dense targets of sample ``index`` on crop ``info``: (target mask (S, S) bool,
-        radial (S, S, N_k) mm in the channel order, NOCS (S, S, 3), the order ``perm``, and the
-        target pose R_t, t_t). One code path for training and for :meth:`radial_target`."""
+        radial (S, S, N_k) mm, NOCS (S, S, 3), and the target pose R_t, t_t). One code path for
+        training and for :meth:`radial_target`."""
         ref = self.refs[index]
         K = self._cameras[(ref.scene_id, ref.im_id)][0]
         tmask = apply_crop(visib, info, fill=False) & (apply_crop(f.gt.depth_mm, info) > 0)
-        spec = self.specs[ref.obj_id]
-        R_t, t_t = spec.target_pose(self._R[index], self._t[index])
-        perm = spec.channel_order(R_t, t_t)
-        radial, nocs = self._targets_mm(f, ref, info, tmask, K, R_t, t_t)
-        return tmask, radial[..., perm], nocs, perm, R_t, t_t
+        R, t = self._R[index], self._t[index]
+        R_t, t_t = self.specs[ref.obj_id].target_pose(R, t)
+        recorded = bool(np.array_equal(R_t, R) and np.array_equal(t_t, t))
+        radial, nocs = self._targets_mm(f, ref, info, tmask, K, R_t, t_t, recorded)
+        return tmask, radial, nocs, R_t, t_t
 
     def radial_target(self, scene_id: int, im_id: int, gt_id: int, info: CropInfo) -> np.ndarray:
         """(N_k, S, S) float32 radial target in dm of instance ``gt_id`` on the crop ``info``, exactly
-        as training would ask the network for it (channel order, canonical pose, units), 0 off the
+        as training would ask the network for it (canonical symmetric pose, units), 0 off the
         target mask: the oracle network of ``dltpose.infer --oracle-radial``. An instance this
         dataset does not index (another object, or below ``min_visib``) raises KeyError."""
         index = self._by_key[(int(scene_id), int(im_id), int(gt_id))]
         ref = self.refs[index]
         f = self.frame(ref.scene_id, ref.im_id)
-        _, radial, _, _, _, _ = self._targets(index, f, info, self._visible(f, ref))
+        _, radial, _, _, _ = self._targets(index, f, info, self._visible(f, ref))
         return np.ascontiguousarray(np.moveaxis(radial, -1, 0), dtype=np.float32) / np.float32(RADIAL_UNIT_MM)
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
@@ -388,7 +374,7 @@ class InstanceDataset(Dataset):
         rgb = apply_crop(f.rgb, info).astype(np.float32) / np.float32(255.0)
         depth = apply_crop(f.depth_mm, info)
         in_mask = apply_crop(visib, info, fill=False)
-        tmask, radial, nocs, perm, R_t, t_t = self._targets(index, f, info, visib)
+        tmask, radial, nocs, R_t, t_t = self._targets(index, f, info, visib)
         if rng is not None:
             rgb, depth, in_mask = self.augmenter(rgb, depth, in_mask, rng)
         # The loss applies where inference uses the prediction: inside the mask the network is
@@ -410,7 +396,6 @@ class InstanceDataset(Dataset):
             "target_mask": torch.from_numpy(tmask[None].astype(np.float32)),
             "radial": chw(radial / np.float32(RADIAL_UNIT_MM)),
             "nocs": chw(nocs),
-            "perm": torch.from_numpy(perm.astype(np.int64)),
             "obj_id": i64(ref.obj_id), "obj_index": i64(self.obj_ids.index(ref.obj_id)), "index": i64(index),
             "scene_id": i64(ref.scene_id), "im_id": i64(ref.im_id), "gt_id": i64(ref.gt_id),
             "K": torch.from_numpy(K.astype(np.float32)),

@@ -103,8 +103,8 @@ def _tables(specs: dict, obj_ids: list[int], cfg: TrainConfig, pseudo: dict[int,
         aff.append(nocs_affines_from_rotations(Ts, specs[o].info.min_mm, specs[o].info.size_mm))
     twins = None
     if cfg.radial_twins:
-        # Symmetric objects keep plain L_R: their radial channels may be permuted (symmetric_order),
-        # while the twins' maps are in the stored keypoint order.
+        # Symmetric objects keep plain L_R: their targets already come from the canonical
+        # symmetric pose, and their twins are the symmetry group's, not pseudo-symmetries.
         twins = {"use": torch.tensor([o in pseudo and len(pseudo[o]) > 0 and not specs[o].symmetric for o in obj_ids]),
                  "box_min_mm": torch.tensor(np.stack([specs[o].info.min_mm for o in obj_ids]), dtype=torch.float32),
                  "box_size_mm": torch.tensor(np.stack([specs[o].info.size_mm for o in obj_ids]), dtype=torch.float32),
