@@ -15,7 +15,6 @@ from typing import Sequence
 
 import numpy as np
 
-from datagen.writer import is_complete
 from dltpose.bop import layout
 from dltpose.bop.camera import load_scene_camera
 from dltpose.bop.gt_exr import GtFrame, read_gt_exr, write_gt_exr
@@ -58,10 +57,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             kps[obj_id] = load_keypoints(p)
     if not kps:
         raise BopFormatError(args.keypoints, None, "no keypoint files obj_OBJID.json for this dataset's objects")
-    scenes = [s for s in layout.scene_ids(args.data / args.split)
-              if is_complete(layout.scene_dir(args.data / args.split, s))]
+    scenes = layout.complete_scene_ids(args.data / args.split)
     if not scenes:
-        raise BopFormatError(args.data / args.split, None, "no complete scene folders (six-digit ids with a .complete marker) in this split")
+        raise BopFormatError(args.data / args.split, None, "no complete scene folders (six-digit ids with a "
+                             ".complete marker) in this split")
     frames = 0
     for sid in tqdm(scenes, unit="scene", desc="regt", disable=None):
         frames += regt_scene(layout.scene_dir(args.data / args.split, sid), {i: k.keypoints for i, k in kps.items()}, infos)

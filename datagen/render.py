@@ -28,8 +28,8 @@ from typing import Sequence
 
 from datagen.job import STAGES, Job, prepare_dataset_dir, scaled_camera
 from datagen.runners import run_in_pool, run_in_process
-from dltpose.bop.layout import bop_root, scene_dir
-from dltpose.cli import note, run_cli
+from dltpose.bop.layout import bop_root, scene_dir, scene_is_complete
+from dltpose.cli import check_output_dir, note, run_cli
 from dltpose.datasets import open_dataset
 from dltpose.errors import DltposeError
 
@@ -96,6 +96,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not 0.05 <= args.image_scale <= 4:
         ap.error("--image-scale must be within [0.05, 4]")
     shard_i, shard_n = parse_shard(args.shard)
+    check_output_dir(args.out)
     ray_backend = None
     if args.ray_address is not None:
         from datagen import ray_backend       # ray itself is imported only on this path
@@ -119,8 +120,6 @@ def _run(args: argparse.Namespace, shard_i: int, shard_n: int, gl: str, ray_back
     ``ray_backend`` is that module rather than None, on Ray) and print the summary."""
     from tqdm import tqdm
 
-    from datagen.writer import is_complete
-
     source = open_dataset(args.dataset, args.bop_path)
     camera = scaled_camera(source.preset.camera, args.image_scale)
     out = args.out / source.name
@@ -131,7 +130,7 @@ def _run(args: argparse.Namespace, shard_i: int, shard_n: int, gl: str, ray_back
               args.renderer, options, args.image_scale)
     ids = [i for i in range(args.scenes) if i % shard_n == shard_i]
     split_dir = out / args.split
-    todo = [i for i in ids if not is_complete(scene_dir(split_dir, i))]
+    todo = [i for i in ids if not scene_is_complete(scene_dir(split_dir, i))]
     if len(todo) < len(ids):
         note(f"{len(ids) - len(todo)} of {len(ids)} scenes already complete in {split_dir}: skipping them")
     totals = dict.fromkeys(STAGES, 0.0)
@@ -155,7 +154,7 @@ def _run(args: argparse.Namespace, shard_i: int, shard_n: int, gl: str, ray_back
         if ray_backend is not None:
             ray_backend.run_scenes(ray_backend.portable_job(job, bop_root(args.bop_path)), todo,
                                    (out / "camera.json").resolve(), gl, args.ray_cpus_per_task, collect_scene)
-            ray_backend.check_visible({sid: scene_dir(split_dir, sid) for sid in todo}, is_complete)
+            ray_backend.check_visible({sid: scene_dir(split_dir, sid) for sid in todo}, scene_is_complete)
         elif args.workers == 1 or len(todo) <= 1:
             run_in_process(job, todo, collect, on_frame=lambda: bar.update(1))
         else:

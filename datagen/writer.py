@@ -4,8 +4,10 @@ For a scene folder ``OUT/DATASET/SPLIT/SCENEID/`` a :class:`SceneWriter` writes,
 ``rgb/IMID.png``, ``depth/IMID.png`` (uint16, depth_scale in scene_camera), ``mask/IMID_GTID.png``
 (full silhouette), ``mask_visib/IMID_GTID.png`` (visible part) and ``gt/IMID.exr``
 (:mod:`dltpose.bop.gt_exr`); at the end ``scene_camera.json``, ``scene_gt.json``,
-``scene_gt_info.json``, ``scene_gt_coco.json`` and, last, the completion marker ``.complete``.
-Every file goes through a temporary name and a rename; a folder without the marker is incomplete.
+``scene_gt_info.json``, ``scene_gt_coco.json`` and, last, the completion marker ``.complete``;
+``.incomplete`` marks the folder from its creation until then (the markers and what makes a scene
+complete: :func:`dltpose.bop.layout.scene_is_complete`). Every file goes through a temporary name
+and a rename.
 The per-instance annotations (BOP's gt_info, COCO's) are computed by :mod:`datagen.annotate`.
 """
 from __future__ import annotations
@@ -30,12 +32,7 @@ from dltpose.bop.models_info import ModelInfo
 from dltpose.bop.scene_gt import GtInfo, GtPose, save_scene_gt, save_scene_gt_info
 from dltpose.geometry.dense_maps import frame_maps
 
-MARKER = ".complete"
 DEPTH_SCALE = 0.1      # mm per depth-PNG unit of generated data: 0.1 mm steps up to 6.5 m
-
-
-def is_complete(scene_dir: Path) -> bool:
-    return (Path(scene_dir) / MARKER).is_file()
 
 
 class SceneWriter:
@@ -52,6 +49,7 @@ class SceneWriter:
         if self.dir.exists():
             shutil.rmtree(self.dir)          # an incomplete earlier attempt: redo it from scratch
         self.dir.mkdir(parents=True)
+        write_text_atomic(self.dir / layout.SCENE_IN_PROGRESS, "")
         self.scene = scene
         self.keypoints, self.infos, self.categories = keypoints, infos, categories
         self.depth_scale = depth_scale
@@ -127,5 +125,6 @@ class SceneWriter:
         coco = coco_document(f"{self.scene.dataset} synthetic scene {self.scene.scene_id}", self.scene.dataset,
                              self.categories, self.coco_images, self.coco_annotations)
         save_json(layout.scene_gt_coco_path(self.dir), coco)
-        write_text_atomic(self.dir / MARKER, json.dumps(summary, sort_keys=True, default=float) + "\n")
+        write_text_atomic(self.dir / layout.SCENE_COMPLETE, json.dumps(summary, sort_keys=True, default=float) + "\n")
+        (self.dir / layout.SCENE_IN_PROGRESS).unlink()
         self.timings["write"] += time.perf_counter() - t0

@@ -1,8 +1,11 @@
-"""Shared behaviour of the command-line entry points: one-line errors and exit codes, notices, and
-the one ``--device`` choice."""
+"""Shared behaviour of the command-line entry points: one-line errors and exit codes, notices, the
+output-folder check, and the one ``--device`` choice."""
 from __future__ import annotations
 
+import os
 import sys
+import tempfile
+from pathlib import Path
 from typing import Callable, Sequence
 
 from dltpose.errors import DltposeError
@@ -25,6 +28,40 @@ def run_cli(main: Callable[[Sequence[str] | None], int | None], argv: Sequence[s
 def note(message: str) -> None:
     """Print a one-line notice for the user on stderr (kept off stdout, which may be piped)."""
     print(f"[dltpose] {message}", file=sys.stderr, flush=True)
+
+
+def check_output_dir(path: str | Path, option: str = "--out") -> Path:
+    """Check, before any work, that ``path`` is a folder that can be written, or can be made: it
+    must not be a file, its nearest existing ancestor must be a folder, and a probe file must be
+    creatable there (the probe is removed; nothing else is written). Raises DltposeError naming
+    ``option``, the path and the operating system's reason. Returns ``Path(path)``."""
+    path = Path(path)
+    base = path
+    while not base.exists():
+        if base.parent == base:
+            break
+        base = base.parent
+    if base.exists() and not base.is_dir():
+        what = "is a file" if base == path else f"lies under {base}, which is a file"
+        raise DltposeError(f"{option} {path}: {what}, not a folder; choose another output folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=base)
+    except OSError as e:
+        raise DltposeError(f"{option} {path}: cannot write in {base} ({e.strerror or e}); choose a folder "
+                           f"you can write to") from None
+    os.close(fd)
+    os.unlink(probe)
+    return path
+
+
+def check_output_file(path: str | Path, option: str = "--out") -> Path:
+    """:func:`check_output_dir` for an output file: ``path`` must not be a folder, and its folder
+    must be writable (or makeable). Returns ``Path(path)``."""
+    path = Path(path)
+    if path.is_dir():
+        raise DltposeError(f"{option} {path}: is a folder; give a file name")
+    check_output_dir(path.parent, option)
+    return path
 
 
 DEVICE_HELP = "auto (CUDA when available, else CPU), cpu, cuda or cuda:N"

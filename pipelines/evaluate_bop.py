@@ -30,7 +30,7 @@ import yaml
 
 from dltpose.bop.layout import BOP_PATH_ENV, bop_root, model_ids, models_info_path, scene_ids
 from dltpose import runs
-from dltpose.cli import add_device_argument, note, run_cli
+from dltpose.cli import add_device_argument, check_output_dir, note, run_cli
 from dltpose.datasets import BOP_DATASETS_PAGE
 from dltpose.errors import DatasetNotFoundError, DltposeError
 from pipelines.engine.graph import Context, Plan, Stage, lock_run_dir, run_stages
@@ -171,7 +171,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not run.is_dir():
         raise DatasetNotFoundError(f"run folder {run} not found")
     check_run(run, args.dataset, args.oracle_masks)
-    out = args.out or run / "bop_eval" / f"{args.dataset}-{args.split}"
+    out = check_output_dir(args.out or run / "bop_eval" / f"{args.dataset}-{args.split}")
     cfg = {"run": str(run), "bop_path": str(root), "dataset": args.dataset, "split": args.split,
            "targets": str(targets) if targets else None, "oracle_masks": args.oracle_masks,
            "max_images": args.max_images, "points": not args.no_points, "overlays": not args.no_overlays,

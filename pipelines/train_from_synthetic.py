@@ -24,7 +24,7 @@ import sys
 from pathlib import Path
 from typing import Mapping, Sequence
 
-from dltpose.cli import run_cli
+from dltpose.cli import check_output_dir, run_cli
 from pipelines import config as C
 from pipelines.engine.graph import lock_run_dir, run_stages
 from pipelines.engine.runner import Console, RunLog, describe
@@ -74,7 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.nproc_per_node is not None:
         overrides.append(f"train.nproc_per_node={args.nproc_per_node}")
     first = C.build_config(args.preset, args.config, overrides)
-    run_dir = args.out or Path("runs") / f"{first['dataset']}-{first['preset']}"
+    run_dir = check_output_dir(args.out or Path("runs") / f"{first['dataset']}-{first['preset']}")
     saved = run_dir / C.CONFIG_FILE
     if args.preset is None and args.config is None and saved.is_file():
         print(f"[pipeline] continuing the configuration saved in {saved}", file=sys.stderr)

@@ -117,3 +117,39 @@ def test_missing_root_and_dataset_say_what_to_do(tmp_path):
     other.write_text("scene_id,im_id,obj_id,score,R,t,time\n")
     r = run_module("dltpose.eval", "--results", str(other), "--bop-path", str(tmp_path))
     assert r.returncode == 2 and "--dataset" in r.stderr
+
+
+def test_a_header_only_file_is_an_error(split_root, tmp_path):
+    csv = tmp_path / "empty_icbin-test.csv"
+    csv.write_text("scene_id,im_id,obj_id,score,R,t,time\n")
+    r = run_eval(csv, split_root)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert str(csv) in r.stderr and "header line only" in r.stderr
+    assert not (tmp_path / "empty_icbin-test_eval").exists()
+
+
+def test_estimates_for_scenes_or_images_the_split_lacks(split_root, tmp_path):
+    """Another split's estimates score nothing here: an error that names the first and counts them
+    (exit 2, nothing written), or with --allow-missing a warning with the counts and the others scored."""
+    good = gt_estimates(split_root)
+    far = [PoseEstimate(e.scene_id + 50, e.im_id, e.obj_id, e.score, e.R, e.t_mm, e.time_s) for e in good[:3]]
+    noim = [PoseEstimate(e.scene_id, e.im_id + 90, e.obj_id, e.score, e.R, e.t_mm, e.time_s) for e in good[:2]]
+    csv = tmp_path / "other_icbin-test.csv"
+    save_results(csv, far)
+    r = run_eval(csv, split_root)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    line = r.stderr.strip().splitlines()[-1]
+    assert str(csv) in line and "3 of 3 estimates" in line and f"scene {far[0].scene_id}" in line
+    assert "--allow-missing" in line and not (tmp_path / "other_icbin-test_eval").exists()
+    r = run_eval(csv, split_root, "--allow-missing")            # nothing left: still an error
+    assert r.returncode == 2 and "3 of 3 estimates" in r.stderr
+
+    mixed = tmp_path / "mixed_icbin-test.csv"
+    save_results(mixed, good + far + noim)
+    r = run_eval(mixed, split_root)
+    assert r.returncode == 2 and f"5 of {len(good) + 5} estimates" in r.stderr
+    assert "3 name scenes it does not have, 2 name images it does not have" in r.stderr
+    r = run_eval(mixed, split_root, "--allow-missing")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"5 of {len(good) + 5} estimates do not match" in r.stderr and "dropped" in r.stderr
+    assert json.loads((tmp_path / "mixed_icbin-test_eval" / "scores.json").read_text())["AR"] == 1.0

@@ -48,7 +48,8 @@ def test_ray_resume_skips_complete_scenes(plain, with_ray, tmp_path):
     out = tmp_path / "r"
     shutil.copytree(with_ray, out)
     done, redo = out / "icbin" / "train_pbr" / "000000", out / "icbin" / "train_pbr" / "000001"
-    (redo / ".complete").unlink()                     # scene 1 was interrupted ...
+    (redo / ".complete").unlink()                     # scene 1 was interrupted (the writer's
+    (redo / ".incomplete").write_text("")             # marker of a scene in progress) ...
     (redo / "scene_gt.json").write_text("garbage")    # ... half-written
     before = {p: p.stat().st_mtime_ns for p in done.rglob("*")}
     r = render(out, *RAY)

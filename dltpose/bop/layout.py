@@ -12,6 +12,12 @@
 and the project's additions beside BOP's files: ``SPLIT/SCENEID/gt/IMID.exr`` (exact per-pixel
 ground truth, :mod:`dltpose.bop.gt_exr`), ``SPLIT/SCENEID/scene_gt_coco.json`` and
 ``DATASET/keypoints/obj_OBJID.json`` (the keypoints the radial channels refer to, mm).
+
+A complete scene (:func:`scene_is_complete`, the one definition every reader and the generator use):
+the project's writer puts ``SCENEID/.incomplete`` in a scene folder before its first file and
+``SCENEID/.complete`` after its last one (then removes ``.incomplete``); a scene folder is complete
+when it holds ``.complete``, or when it holds neither marker and has ``scene_gt_info.json`` (a
+scene the writer did not make, such as an official BOP split's, complete as published).
 """
 from __future__ import annotations
 
@@ -66,11 +72,30 @@ def scene_dir(split_dir: str | Path, scene_id: int) -> Path:
 
 
 def scene_ids(split_dir: str | Path) -> list[int]:
-    """Scene ids present in a split folder (six-digit sub-folders), sorted."""
+    """Scene ids present in a split folder (six-digit sub-folders), sorted, complete or not."""
     d = Path(split_dir)
     if not d.is_dir():
         return []
     return sorted(int(f.name) for f in d.iterdir() if f.is_dir() and _SCENE_RE.match(f.name))
+
+
+#: The writer's markers in a scene folder (see the module docstring).
+SCENE_COMPLETE = ".complete"
+SCENE_IN_PROGRESS = ".incomplete"
+
+
+def scene_is_complete(scene: str | Path) -> bool:
+    """True when a scene folder is complete: it holds ``.complete``, or neither marker and a
+    ``scene_gt_info.json`` (a scene the project's writer did not make)."""
+    d = Path(scene)
+    if (d / SCENE_COMPLETE).is_file():
+        return True
+    return not (d / SCENE_IN_PROGRESS).exists() and scene_gt_info_path(d).is_file()
+
+
+def complete_scene_ids(split_dir: str | Path) -> list[int]:
+    """The ids of a split folder's complete scenes (:func:`scene_is_complete`), sorted."""
+    return [s for s in scene_ids(split_dir) if scene_is_complete(scene_dir(split_dir, s))]
 
 
 def rgb_path(scene: str | Path, im_id: int, ext: str = ".png") -> Path:

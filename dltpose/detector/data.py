@@ -286,14 +286,15 @@ class CocoDetectionDataset(torch.utils.data.Dataset):
         if not self.split_dir.is_dir():
             raise DatasetNotFoundError(f"{self.split_dir}: no such split folder (expected "
                                        "DATASET_DIR/SPLIT/SCENE_ID/scene_gt_coco.json)")
-        present = layout.scene_ids(self.split_dir)
+        present = layout.complete_scene_ids(self.split_dir)
         if scene_ids is None:
             scene_ids = present
         missing = sorted(set(int(s) for s in scene_ids) - set(present))
         if missing:
-            raise DatasetNotFoundError(f"{self.split_dir}: scene(s) {missing} not found (present: {present})")
+            raise DatasetNotFoundError(f"{self.split_dir}: scene(s) {missing} not found or incomplete "
+                                       f"(complete: {present})")
         if not scene_ids:
-            raise DatasetNotFoundError(f"{self.split_dir}: no scene folders (six-digit names) found")
+            raise DatasetNotFoundError(f"{self.split_dir}: no complete scene folders (six-digit names) found")
         self.min_visib, self.augment, self.seed, self.epoch = float(min_visib), bool(augment), int(seed), 0
         wanted = None if obj_ids is None else {int(i) for i in obj_ids}
         items: list[_Item] = []

@@ -47,7 +47,7 @@ from torch.utils.data import DataLoader, Subset
 from tqdm import tqdm
 
 from dltpose.learn.checkpoint import CheckpointError, check_finite, rng_state, save_checkpoint, seed_everything, set_rng_state
-from dltpose.cli import add_device_argument, choose_device, note, run_cli
+from dltpose.cli import add_device_argument, check_output_dir, choose_device, note, run_cli
 from dltpose.detector.data import CocoDetectionDataset, collate
 from dltpose.detector.model import (BACKBONES, build_from_config, detector_checkpoint, detector_config,
                                     read_detector_checkpoint)
@@ -335,7 +335,7 @@ def train(cfg: dict[str, Any], out: Path, resume: dict[str, Any] | None) -> dict
 
 def main(argv: Sequence[str] | None = None) -> int:
     ns = parser().parse_args(argv)
-    out = Path(ns.out or DEFAULTS["out"]).expanduser()
+    out = check_output_dir(Path(ns.out or DEFAULTS["out"]).expanduser())
     last = out / "last.pt"
     resume = None
     if ns.resume:

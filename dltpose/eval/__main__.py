@@ -24,7 +24,7 @@ from typing import Sequence
 from dltpose.bop.fileio import save_json
 from dltpose.bop.layout import BOP_PATH_ENV, bop_root
 from dltpose.bop.results import parse_results_filename
-from dltpose.cli import note, run_cli
+from dltpose.cli import check_output_dir, note, run_cli
 from dltpose.errors import BopFormatError, DatasetNotFoundError
 
 
@@ -38,6 +38,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, help="output folder for scores.json (default: beside the CSV)")
     ap.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     ap.add_argument("--json", action="store_true", help="print scores.json instead of the table")
+    ap.add_argument("--allow-missing", action="store_true",
+                    help="drop estimates naming scenes, images or objects the split does not have, with a warning "
+                         "that counts them (default: an error)")
     args = ap.parse_args(argv)
     if args.workers < 1:
         ap.error("--workers must be >= 1")
@@ -52,6 +55,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         name_dataset, name_split = None, None
     dataset = dataset or name_dataset
     split = split or name_split or "test"
+    out = check_output_dir(args.out or args.results.parent / (args.results.stem + "_eval"))
     root = bop_root(args.bop_path)
     if root is None:
         raise DatasetNotFoundError(f"no BOP root: pass --bop-path ROOT (or set {BOP_PATH_ENV}) with ROOT/{dataset}/{split}/; "
@@ -64,8 +68,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from dltpose.eval.evaluate import evaluate
     from dltpose.eval.scoring import format_table
 
-    ev = evaluate(args.results, dataset_dir, split, targets_path=args.targets, workers=args.workers)
-    out = args.out or args.results.parent / (args.results.stem + "_eval")
+    ev = evaluate(args.results, dataset_dir, split, targets_path=args.targets, workers=args.workers,
+                  allow_missing=args.allow_missing)
     doc = {"meta": ev.meta, **ev.scores, "timings_s": ev.timings_s}
     save_json(out / "scores.json", doc)
     if args.json:

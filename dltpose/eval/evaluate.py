@@ -33,6 +33,7 @@ from dltpose.bop.models_info import ModelInfo, load_models_info
 from dltpose.bop.results import PoseEstimate, load_results
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
 from dltpose.bop.targets import Target, load_targets
+from dltpose.cli import note
 from dltpose.errors import BopFormatError, DatasetNotFoundError
 from dltpose.eval import errors as E
 from dltpose.eval.depth_render import DepthRenderer
@@ -174,15 +175,72 @@ def average_time_per_image(estimates: Sequence[PoseEstimate]) -> float:
     return float(np.mean(list(times.values())))
 
 
+def check_estimates_exist(estimates: Sequence[PoseEstimate], results_path: Path, split_dir: Path,
+                          obj_ids: set[int], allow_missing: bool = False) -> list[PoseEstimate]:
+    """The estimates whose scene is a complete scene of ``split_dir``, whose image that scene's
+    scene_camera.json lists, and whose object is in ``obj_ids``. Any other raises BopFormatError
+    naming the first and counting them all; with ``allow_missing`` they are dropped with one warning
+    (and if none is left, that is still an error)."""
+    scenes = set(layout.complete_scene_ids(split_dir))
+    images: dict[int, set[int]] = {}
+    bad = {"scene": [], "image": [], "object": []}
+    kept = []
+    for e in estimates:
+        sid, im = int(e.scene_id), int(e.im_id)
+        if sid not in scenes:
+            bad["scene"].append(e)
+            continue
+        if sid not in images:
+            images[sid] = set(load_scene_camera(layout.scene_camera_path(layout.scene_dir(split_dir, sid))))
+        if im not in images[sid]:
+            bad["image"].append(e)
+        elif int(e.obj_id) not in obj_ids:
+            bad["object"].append(e)
+        else:
+            kept.append(e)
+    n_bad = sum(len(v) for v in bad.values())
+    if not n_bad:
+        return list(estimates)
+    counts = ", ".join(f"{len(v)} name {k}s it does not have" for k, v in bad.items() if v)
+    first = next(v[0] for v in bad.values() if v)
+    what = (f"{n_bad} of {len(estimates)} estimates do not match split {split_dir} ({counts}; the first: scene "
+            f"{first.scene_id}, image {first.im_id}, object {first.obj_id}; its complete scenes: "
+            f"{_ranges(sorted(scenes))})")
+    if not allow_missing or not kept:
+        hint = "" if allow_missing else "; is it the right split? --allow-missing drops them with a warning"
+        raise BopFormatError(results_path, None, what + hint)
+    note(f"{results_path}: {what}: dropped")
+    return kept
+
+
+def _ranges(ids: list[int]) -> str:
+    """``0-3, 7`` for [0, 1, 2, 3, 7]; ``none`` for []."""
+    if not ids:
+        return "none"
+    out, start, prev = [], ids[0], ids[0]
+    for i in ids[1:] + [None]:
+        if i is not None and i == prev + 1:
+            prev = i
+            continue
+        out.append(str(start) if start == prev else f"{start}-{prev}")
+        if i is not None:
+            start = prev = i
+    return ", ".join(out)
+
+
 def evaluate(results_path: str | Path, dataset_dir: str | Path, split: str = "test", *,
              targets_path: str | Path | None = None, workers: int = 1, delta_mm: float | None = None,
-             progress: bool = True) -> Evaluation:
+             progress: bool = True, allow_missing: bool = False) -> Evaluation:
     """Score a BOP'19 results CSV against ``dataset_dir/split`` (see the module docstring).
 
     Targets: ``targets_path``, else ``dataset_dir/test_targets_bop19.json`` for a split named
     ``test`` that has one, else every object with an instance of visib_fract >= 0.1 in each
     image (:func:`targets_from_gt`). ``delta_mm``: VSD's tolerance (default by dataset name:
-    15 mm, 5 for ITODD)."""
+    15 mm, 5 for ITODD).
+
+    An empty results file (the header alone) is an error, and so are estimates that name a scene,
+    image or object the split does not have (:func:`check_estimates_exist`); with
+    ``allow_missing`` those are dropped with one warning that counts them."""
     from tqdm import tqdm
 
     t_start = time.perf_counter()
@@ -193,11 +251,14 @@ def evaluate(results_path: str | Path, dataset_dir: str | Path, split: str = "te
                                    f"in the BOP layout (DATASET/SPLIT/SCENE_ID/...)")
     models_dir = models_folder(dataset_dir)
     infos = load_models_info(layout.models_info_path(models_dir))
-    estimates = load_results(results_path, known_obj_ids=infos.keys())
+    estimates = load_results(results_path, known_obj_ids=None if allow_missing else infos.keys())
+    if not estimates:
+        raise BopFormatError(results_path, None, "no estimates: the file holds the header line only")
+    estimates = check_estimates_exist(estimates, results_path, split_dir, set(infos), allow_missing)
 
     if targets_path is None and split == "test" and (dataset_dir / TARGETS_FILE).is_file():
         targets_path = dataset_dir / TARGETS_FILE
-    scene_ids = layout.scene_ids(split_dir)
+    scene_ids = layout.complete_scene_ids(split_dir)
     if targets_path is not None:
         targets = load_targets(targets_path)
         scene_ids = sorted({t.scene_id for t in targets})

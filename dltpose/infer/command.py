@@ -49,7 +49,7 @@ from dltpose.bop.models_info import load_models_info
 from dltpose.bop.results import PoseEstimate, parse_results_filename, results_filename, save_results
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
 from dltpose.bop.targets import Target, load_targets
-from dltpose.cli import add_device_argument, choose_device, note
+from dltpose.cli import add_device_argument, check_output_file, choose_device, note
 from dltpose.detector.oracle import oracle_detections
 from dltpose.detector.predict import Detector
 from dltpose.errors import DatasetNotFoundError, DltposeError
@@ -67,7 +67,7 @@ def image_list(split_dir: Path, targets_path: Path | None, dataset_dir: Path, sp
         ts: list[Target] = load_targets(targets_path)
         return sorted({(t.scene_id, t.im_id) for t in ts})
     out = []
-    for sid in layout.scene_ids(split_dir):
+    for sid in layout.complete_scene_ids(split_dir):
         cams = load_scene_camera(layout.scene_camera_path(layout.scene_dir(split_dir, sid)))
         out.extend((sid, im) for im in sorted(cams))
     return out
@@ -104,6 +104,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error("--crop-size must be >= 1")
     args.oracle_masks = args.oracle_masks or args.oracle_radial
     method, _, _ = parse_results_filename(args.out)
+    check_output_file(args.out)
 
     dataset_dir = args.data / args.dataset
     split_dir = dataset_dir / args.split

@@ -33,6 +33,7 @@ and :class:`ImageGroupedSampler` yields indices grouped by image so that consecu
 """
 from __future__ import annotations
 
+import sys
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -101,6 +102,43 @@ def load_object_specs(dataset_dir: str | Path, obj_ids: Sequence[int] | None = N
     return out
 
 
+# --- files ----------------------------------------------------------------------------------------
+
+def check_split_files(split_dir: Path, scene_ids: Sequence[int] | None = None, progress: bool = True) -> int:
+    """Read the structure (:mod:`dltpose.bop.integrity`: headers, sizes, no pixels) of every
+    frame's files that training reads, ``rgb/IMID.png`` (or ``.jpg``), ``depth/IMID.png`` and
+    ``gt/IMID.exr``, in the complete scenes ``scene_ids`` (None: all) of ``split_dir``, frames
+    listed by each scene_camera.json; their sizes must agree. The first bad file raises
+    BopFormatError naming it. Returns the number of frames checked."""
+    from tqdm import tqdm
+
+    from dltpose.bop.integrity import check_exr, check_jpeg, check_png
+
+    split_dir = Path(split_dir)
+    frames = []
+    for sid in complete_scenes(split_dir, scene_ids):
+        scene = layout.scene_dir(split_dir, sid)
+        frames += [(scene, im) for im in sorted(load_scene_camera(layout.scene_camera_path(scene)))]
+    for scene, im in tqdm(frames, unit="frame", desc="checking files", file=sys.stderr,
+                          disable=None if progress else True):
+        rgb = layout.rgb_path(scene, im)
+        if rgb.is_file():
+            size = check_png(rgb)
+        else:
+            jpg = layout.rgb_path(scene, im, ".jpg")
+            if not jpg.is_file():
+                raise BopFormatError(rgb, None, "file not found (nor the .jpg)")
+            check_jpeg(jpg)
+            size = None
+        for path, check in ((layout.depth_path(scene, im), check_png), (layout.gt_exr_path(scene, im), check_exr)):
+            got = check(path)
+            if size is not None and tuple(got) != tuple(size):
+                raise BopFormatError(path, None, f"{got[0]} x {got[1]} px, but the frame's RGB image is "
+                                                 f"{size[0]} x {size[1]} px")
+            size = size or got
+    return len(frames)
+
+
 # --- index ----------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -122,24 +160,23 @@ class _SplitIndex:
 
 
 def complete_scenes(split_dir: Path, scene_ids: Sequence[int] | None = None) -> list[int]:
-    """Scene ids of ``split_dir`` whose folder holds scene_gt_info.json (the generator writes it
-    last but for the marker; BOP datasets always have it), sorted. A missing split, a split without
-    complete scenes or a requested scene that is missing raises DatasetNotFoundError."""
+    """Ids of the complete scenes of ``split_dir`` (:func:`dltpose.bop.layout.scene_is_complete`),
+    sorted. A missing split, a split without complete scenes or a requested scene that is missing
+    or incomplete raises DatasetNotFoundError."""
     if not split_dir.is_dir():
         raise DatasetNotFoundError(f"{split_dir}: split folder not found (expected "
                                    f"DIR/DATASET/SPLIT/SCENE_ID/ with scene_gt.json, rgb/, depth/, gt/)")
-    done = [s for s in layout.scene_ids(split_dir)
-            if layout.scene_gt_info_path(layout.scene_dir(split_dir, s)).is_file()]
+    done = layout.complete_scene_ids(split_dir)
     if scene_ids is not None:
         want = sorted({int(s) for s in scene_ids})
         missing = [s for s in want if s not in done]
         if missing:
             raise DatasetNotFoundError(f"{split_dir}: scene(s) {missing} not found or incomplete "
-                                       f"(no scene_gt_info.json); complete scenes: {done}")
+                                       f"(no .complete marker, or no scene_gt_info.json); complete scenes: {done}")
         done = want
     if not done:
-        raise DatasetNotFoundError(f"{split_dir}: no complete scene folders (six-digit SCENE_ID/ with "
-                                   f"scene_gt_info.json)")
+        raise DatasetNotFoundError(f"{split_dir}: no complete scene folders (six-digit SCENE_ID/ with a "
+                                   f".complete marker, or BOP's scene_gt_info.json and no .incomplete marker)")
     return done
 
 

@@ -31,7 +31,7 @@ import os
 import time
 from typing import Sequence
 
-from dltpose.cli import add_device_argument
+from dltpose.cli import add_device_argument, check_output_dir
 from dltpose.learn.inputs import INPUT_MODES
 from dltpose.learn.network import HEADS
 from dltpose.train.loop import TrainConfig, train
@@ -87,6 +87,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
     add_device_argument(ap)
     ap.add_argument("--out", default="runs/dltpose", help="run folder (default runs/dltpose)")
     ap.add_argument("--resume", action="store_true", help="continue from each model's last.pt")
+    ap.add_argument("--skip-file-check", action="store_true",
+                    help="do not read every frame's file headers before training (they are by default, so that a "
+                         "truncated file stops the run at once)")
     a = ap.parse_args(argv)
     if a.epochs < 1 or a.batch_size < 1 or a.crop_size % 32 or a.crop_size < 32 or a.mix_images < 1:
         ap.error("--epochs, --batch-size and --mix-images must be >= 1 and --crop-size a positive multiple of 32")
@@ -96,11 +99,12 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
         ap.error("--head offsets reads the pixel's camera-frame point: it needs --input xyz")
     if a.radial_twins and a.pseudo_symmetries == "none":
         ap.error("--radial-twins takes the minimum over the pseudo-symmetries: give --pseudo-symmetries auto or FILE.json")
+    check_output_dir(a.out)
     cfg = TrainConfig(data=a.data, dataset=a.dataset, split=a.split, obj_ids=a.obj_ids, per_dataset=a.per_dataset,
                       backbone=a.backbone, decoder_width=a.decoder_width, min_visib=a.min_visib, mix_images=a.mix_images, epochs=a.epochs, batch_size=a.batch_size, crop_size=a.crop_size, input=a.input, head=a.head, lr=a.lr,
                       patience=a.patience, val_fraction=a.val_fraction, workers=a.workers, seed=a.seed,
                       max_steps=a.max_steps, pretrained=a.pretrained, pseudo_symmetries=a.pseudo_symmetries, radial_twins=a.radial_twins, schedule=a.schedule,
-                      weights=list(a.weights), symmetric_weights=list(a.symmetric_weights), augment=not a.no_augment,
+                      weights=list(a.weights), symmetric_weights=list(a.symmetric_weights), augment=not a.no_augment, check_files=not a.skip_file_check,
                       device=a.device, out=a.out)
     return cfg, a.resume
 

@@ -5,6 +5,7 @@ state derive from (seed, epoch)). The command is :mod:`dltpose.train.command`.""
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -24,7 +25,8 @@ from dltpose.learn.inputs import input_channels
 from dltpose.learn.losses import LossWeights, nocs_affines_from_rotations, stack_affines, total_loss
 from dltpose.learn.model_card import KIND, ModelCard, ObjectCard
 from dltpose.learn.network import build_network, count_parameters, network_config
-from dltpose.learn.samples import ImageGroupedSampler, InstanceDataset, complete_scenes, load_object_specs
+from dltpose.learn.samples import (ImageGroupedSampler, InstanceDataset, check_split_files, complete_scenes,
+                                   load_object_specs)
 from dltpose.learn.splits import split_scene_ids
 from dltpose.pose.dlt import solve_dlt
 from dltpose.train.distributed import Dist, RankSlice, init_distributed
@@ -61,6 +63,7 @@ class TrainConfig:
     augment: bool = True
     min_visib: float = 0.1
     mix_images: int = 8                       # a batch mixes the instances of this many images
+    check_files: bool = True                  # read every frame's file structure before training
     device: str = "auto"
     out: str = "runs/dltpose"
 
@@ -315,6 +318,10 @@ def train(cfg: TrainConfig, resume: bool = False) -> list[dict]:
         raise DatasetNotFoundError(f"{dataset_dir / cfg.split} not found: --data is the folder given to "
                                    f"datagen.render --out, holding {cfg.dataset}/{cfg.split}/")
     obj_ids = sorted(load_object_specs(dataset_dir, cfg.obj_ids))
+    if cfg.check_files:
+        # A corrupt frame stops the run here, with its name, not when an epoch reaches it and
+        # after the run folder was made (every rank checks, so that none waits for a failed one).
+        check_split_files(dataset_dir / cfg.split, progress=int(os.environ.get("RANK", "0")) == 0)
     dist, device = init_distributed(cfg.device)
     jobs = ([(runs.model_name(obj_ids, True), obj_ids)] if cfg.per_dataset
             else [(runs.model_name([o], False), [o]) for o in obj_ids])

@@ -209,16 +209,17 @@ def overlay_files(run: Run) -> list[Path]:
 
 
 def frames_with_gt(split_dir: Path) -> tuple[list[tuple[int, int]], int]:
-    """((scene id, image id) of every frame of a BOP split folder with both an RGB image and a
-    ground-truth EXR, the number of scenes)."""
+    """((scene id, image id) of every frame of a BOP split folder's complete scenes with both an RGB
+    image and a ground-truth EXR, the number of those scenes)."""
     from dltpose.bop import layout
 
     frames = []
-    for sid in layout.scene_ids(split_dir):
+    scenes = layout.complete_scene_ids(split_dir)
+    for sid in scenes:
         sd = layout.scene_dir(split_dir, sid)
         frames += [(sid, int(p.stem)) for p in sorted((sd / "rgb").glob("*.png")) if p.stem.isdigit()
                    and layout.gt_exr_path(sd, int(p.stem)).is_file()]
-    return frames, len(layout.scene_ids(split_dir))
+    return frames, len(scenes)
 
 
 def log_path(run: Run) -> Path:

@@ -1,0 +1,128 @@
+"""Quick structural checks of a split's image files, read before long work starts.
+
+A truncated or half-copied image is otherwise found only when a training loop reaches the frame,
+minutes in, with a decoder's cryptic message. These checks read a few bytes per file, no pixels:
+
+* PNG: the signature, the IHDR chunk (width, height) and the closing IEND chunk at the very end
+  (a truncated PNG lacks it);
+* JPEG: the start-of-image marker and the end-of-image marker at the end (trailing zero bytes
+  allowed);
+* OpenEXR (single-part scanline, as :mod:`dltpose.bop.gt_exr` writes): the magic number, the
+  header's attributes (dataWindow gives the size), then the chunk offset table, every chunk's
+  8-byte header (y, size) and its data within the file. A table of zeros (the writer never
+  finished) or a chunk past the end is an error.
+
+Each check raises :class:`~dltpose.errors.BopFormatError` naming the file and saying, in words,
+what is wrong; a good file returns its (width, height) in pixels.
+"""
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+
+from dltpose.errors import BopFormatError
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
+EXR_MAGIC = b"\x76\x2f\x31\x01"
+_EXR_TILED, _EXR_DEEP, _EXR_MULTIPART = 0x200, 0x800, 0x1000
+_MAX_HEADER = 1 << 20
+
+
+def _read(path: Path) -> bytes:
+    try:
+        return path.read_bytes()
+    except FileNotFoundError:
+        raise BopFormatError(path, None, "file not found") from None
+    except OSError as e:
+        raise BopFormatError(path, None, f"cannot read it ({e.strerror or e})") from None
+
+
+def check_png(path: str | Path) -> tuple[int, int]:
+    """(width, height) of a structurally complete PNG file (see the module docstring)."""
+    path = Path(path)
+    b = _read(path)
+    if not b.startswith(PNG_SIGNATURE):
+        raise BopFormatError(path, None, f"not a PNG file ({len(b)} bytes, no PNG signature)")
+    if len(b) < 33 or b[12:16] != b"IHDR":
+        raise BopFormatError(path, None, f"truncated PNG: {len(b)} bytes, no complete IHDR header")
+    if not b.endswith(PNG_IEND):
+        raise BopFormatError(path, None, f"truncated PNG: {len(b)} bytes and no closing IEND chunk "
+                                         f"(an interrupted write or copy); re-render or restore it")
+    return struct.unpack(">II", b[16:24])
+
+
+def check_jpeg(path: str | Path) -> None:
+    """A structurally complete JPEG file: SOI at the start, EOI at the end."""
+    path = Path(path)
+    b = _read(path)
+    if not b.startswith(b"\xff\xd8"):
+        raise BopFormatError(path, None, f"not a JPEG file ({len(b)} bytes, no start-of-image marker)")
+    if not b.rstrip(b"\x00").endswith(b"\xff\xd9"):
+        raise BopFormatError(path, None, f"truncated JPEG: {len(b)} bytes and no end-of-image marker "
+                                         f"(an interrupted write or copy); re-render or restore it")
+
+
+def check_exr(path: str | Path) -> tuple[int, int]:
+    """(width, height) of a structurally complete single-part scanline OpenEXR file (see the
+    module docstring); tiled, deep and multi-part files get the header check only."""
+    path = Path(path)
+    b = _read(path)
+    n = len(b)
+    if not b.startswith(EXR_MAGIC) or n < 8:
+        raise BopFormatError(path, None, f"not an OpenEXR file ({n} bytes, no OpenEXR magic number)")
+    flags = struct.unpack("<I", b[4:8])[0]
+    pos, window, header_done = 8, None, False
+    while pos < min(n, _MAX_HEADER):
+        end = b.find(b"\0", pos)
+        if end < 0:
+            break
+        name = b[pos:end]
+        pos = end + 1
+        if not name:
+            header_done = True
+            break
+        end = b.find(b"\0", pos)
+        if end < 0 or end + 5 > n:
+            break
+        kind = b[pos:end]
+        size = struct.unpack("<i", b[end + 1:end + 5])[0]
+        pos = end + 5
+        if size < 0 or pos + size > n:
+            break
+        if name == b"dataWindow" and kind == b"box2i" and size == 16:
+            window = struct.unpack("<4i", b[pos:pos + 16])
+        pos += size
+    if not header_done:
+        raise BopFormatError(path, None, f"truncated OpenEXR: {n} bytes, the header does not end "
+                                         f"(an interrupted write or copy); re-render or restore it")
+    if window is None:
+        raise BopFormatError(path, "header", "no dataWindow attribute")
+    width, height = window[2] - window[0] + 1, window[3] - window[1] + 1
+    if width < 1 or height < 1:
+        raise BopFormatError(path, "header 'dataWindow'", f"empty image window {list(window)}")
+    if flags & (_EXR_TILED | _EXR_DEEP | _EXR_MULTIPART):
+        return width, height
+    if pos + 8 > n:
+        raise BopFormatError(path, None, f"truncated OpenEXR: {n} bytes, the chunk offset table is missing")
+    first = struct.unpack("<Q", b[pos:pos + 8])[0]
+    # The chunks follow the offset table, so the first offset says how long the table is.
+    chunks = (first - pos) // 8 if first > pos and (first - pos) % 8 == 0 else 0
+    if not 1 <= chunks <= height:
+        raise BopFormatError(path, None, f"incomplete OpenEXR: the chunk offset table is not valid (first "
+                                         f"offset {first}; the writer did not finish?); re-render or restore it")
+    if pos + 8 * chunks > n:
+        raise BopFormatError(path, None, f"truncated OpenEXR: {n} bytes, its chunk offset table ({chunks} "
+                                         f"entries) ends at byte {pos + 8 * chunks}; re-render or restore it")
+    offsets = struct.unpack(f"<{chunks}Q", b[pos:pos + 8 * chunks])
+    for k, off in enumerate(offsets):
+        if off + 8 > n:
+            raise BopFormatError(path, None, f"truncated OpenEXR: chunk {k + 1} of {chunks} starts at byte {off}, "
+                                             f"the file has {n} bytes (an interrupted write or copy); re-render "
+                                             f"or restore it")
+        size = struct.unpack("<i", b[off + 4:off + 8])[0]
+        if size < 0 or off + 8 + size > n:
+            raise BopFormatError(path, None, f"truncated OpenEXR: chunk {k + 1} of {chunks} ends at byte "
+                                             f"{off + 8 + size}, the file has {n} bytes (an interrupted write or "
+                                             f"copy); re-render or restore it")
+    return width, height
