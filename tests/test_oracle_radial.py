@@ -54,3 +54,29 @@ def test_oracle_targets_are_the_training_targets(tiny_split):
         info = crop_indices(crop_box(visib, ds.pad), 64, *visib.shape, s["K"].numpy().astype(np.float64))
         got = ds.radial_target(int(s["scene_id"]), int(s["im_id"]), int(s["gt_id"]), info)
         assert np.array_equal(got, s["radial"].numpy())
+
+
+def test_oracle_csv_poses_are_the_truth_to_1mm_and_half_a_degree(oracle_scores, tiny_split):
+    """Known answers end to end: every pose of the oracle CSV, read back through the BOP reader,
+    lies within 1 mm and 0.5 degrees of its instance's ground truth (for the cup, of the truth's
+    canonical pose, which the targets are computed in), so crop -> image mapping, units and the
+    R orientation of the CSV are right."""
+    from dltpose.bop import layout
+    from dltpose.bop.models_info import load_models_info
+    from dltpose.bop.results import load_results
+    from dltpose.bop.scene_gt import load_scene_gt
+    from dltpose.geometry.canonical_pose import target_pose
+    from dltpose.geometry.rotations import rotation_angle_deg
+    _, csv = oracle_scores
+    data = tiny_split / "icbin"
+    infos = load_models_info(data / "models" / "models_info.json")
+    ests = load_results(csv)
+    assert len(ests) >= 4
+    worst_t = worst_r = 0.0
+    for e in ests:
+        gt = load_scene_gt(layout.scene_gt_path(layout.scene_dir(data / "test", e.scene_id)))[e.im_id]
+        g = min((g for g in gt if g.obj_id == e.obj_id), key=lambda g: float(np.linalg.norm(g.t_mm - e.t_mm)))
+        R_g, t_g = target_pose(infos[e.obj_id], g.R, g.t_mm)
+        worst_t = max(worst_t, float(np.linalg.norm(e.t_mm - t_g)))
+        worst_r = max(worst_r, rotation_angle_deg(e.R, R_g))
+    assert worst_t < 1.0 and worst_r < 0.5, (worst_t, worst_r)
