@@ -103,8 +103,13 @@ def test_ground_truth_agrees_with_independent_recomputation(run_a):
                 # the pixels' 3D points lie on the model's surface in the annotated pose
                 from scipy.spatial import cKDTree
                 from dltpose.geometry.shape import sample_surface
-                surf = sample_surface(bop.load_model(d / "models" / f"obj_{p.obj_id:06d}.ply"), 60000, seed=0)
-                assert np.median(cKDTree(surf).query(obj)[0]) < 1.0
+                surf, normals = sample_surface(bop.load_model(d / "models" / f"obj_{p.obj_id:06d}.ply"), 60000,
+                                               seed=0, return_normals=True)
+                # every pixel, not the median: its distance to the plane of the nearest surface sample's
+                # face (exact for flat faces), and no pixel far from all samples
+                dist, j = cKDTree(surf).query(obj)
+                off = np.abs(np.einsum("ij,ij->i", normals[j], obj - surf[j]))
+                assert off.max() < 0.5 and dist.max() < 2.0, (off.max(), dist.max())
                 checked += 1
             assert (g.radial_mm[g.instance == 0] == 0).all() and (g.nocs[g.instance == 0] == 0).all()
             for a in (a for a in coco["annotations"] if a["image_id"] == im):
@@ -133,20 +138,25 @@ def test_osmesa_fallback_gives_the_same_bytes_as_egl(run_a, tmp_path):
 
 
 def test_resume_after_kill_gives_the_same_result(run_a, tmp_path):
+    """SIGKILL while scene 1 is being written (scene 0 complete): the kill lands mid-scene (scene 1
+    holds the writer's .incomplete and no .complete), the rerun says it skips scene 0 and writes
+    scene 1 alone, and the result is byte-identical to an uninterrupted run."""
     out = tmp_path / "k"
     env = dict(os.environ)
     env.pop("BOP_PATH", None)
     proc = subprocess.Popen([sys.executable, "-m", "datagen.render", *ARGS, "--out", str(out)], cwd=REPO, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    marker0 = out / "icbin" / "train_pbr" / "000000" / ".complete"
+    split = out / "icbin" / "train_pbr"
+    busy = split / "000001" / ".incomplete"
     t0 = time.time()
-    while not marker0.exists() and time.time() - t0 < 240 and proc.poll() is None:
-        time.sleep(0.05)
+    while not busy.exists() and time.time() - t0 < 240 and proc.poll() is None:
+        time.sleep(0.005)
     proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert marker0.exists()
+    assert proc.wait() == -signal.SIGKILL                                 # killed, not finished
+    assert (split / "000000" / ".complete").is_file()
+    assert busy.exists() and not (split / "000001" / ".complete").exists()   # left mid-scene
     r = render(out)
-    assert "wrote" in r.stdout
+    assert "1 of 2 scenes already complete" in r.stderr and "wrote 2 frames of 1 scenes" in r.stdout
     assert digest(out) == digest(run_a)
 
 

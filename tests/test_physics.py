@@ -230,3 +230,24 @@ def test_shrunk_hull_and_thickened_box_by_hand():
     v, T = physics._thickened_box(wall.mesh.vertices, wall.pose, 100.0, np.array([0.0, 0.0, 500.0]))
     xs = (v @ T[:3, :3].T + T[:3, 3])[:, 0]
     assert xs.min() == pytest.approx(225.0, abs=1e-9) and xs.max() == pytest.approx(325.0, abs=1e-9)
+
+
+def test_settled_bodies_do_not_interpenetrate(settled):
+    """No vertex of a settled body's model lies deeper inside another body's convex hull (what
+    Bullet collides) than Bullet's collision margin plus the hull simplification tolerance allow."""
+    from scipy.spatial import ConvexHull
+    from datagen.physics import HULL_TOLERANCE_MM
+    _, scene, report, _ = settled
+    margin = float(report.params["margin_mm"])
+    dyn = [o for o in scene.objects if o.dynamic]
+    worlds = [_world(o) for o in dyn]
+    planes = [ConvexHull(w).equations for w in worlds]
+    worst = 0.0
+    for a, wa in enumerate(worlds):
+        for b, pb in enumerate(planes):
+            if a == b:
+                continue
+            # depth inside b's hull: the smallest distance to one of its facet planes (>= 0 inside)
+            depth = -(wa @ pb[:, :3].T + pb[:, 3]).max(1)
+            worst = max(worst, float(depth.max()))
+    assert worst <= margin + HULL_TOLERANCE_MM, (worst, margin)       # measured: 0.47 mm
