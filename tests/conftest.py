@@ -27,6 +27,20 @@ def ycbv_models() -> Path:
     return SHARED_YCBV
 
 
+@pytest.fixture(scope="session")
+def icbin():
+    """The IC-BIN dataset source (built-in stand-in models, no BOP root)."""
+    from dltpose.datasets import open_dataset
+    return open_dataset("icbin")
+
+
+@pytest.fixture(scope="session")
+def carton():
+    """The built-in IC-BIN juice carton (object 2) as a Mesh, mm."""
+    from dltpose.datasets.builtin_models import make_juice_carton
+    return make_juice_carton()
+
+
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
@@ -61,9 +75,40 @@ def _digests(root: Path) -> dict[str, str]:
 
 
 @pytest.fixture(scope="session")
-def tiny_split(tmp_path_factory) -> Path:
+def render_split(tmp_path_factory):
+    """The suite's one split factory: ``render_split(("train_pbr", 4), ("test", 11), dataset="icbin",
+    scenes=2, frames=2, scale=0.25, bop_path=None)`` renders each (split, seed) with ``python -m
+    datagen.render --renderer pyrender`` into one ``--out`` folder and returns it. Each distinct set
+    of arguments is rendered once per session and shared, read-only (a test that writes copies
+    first); at the end of the session every shared folder is checked against its bytes after
+    rendering, so a test that wrote into one fails."""
+    made: dict[tuple, tuple[Path, dict[str, str]]] = {}
+
+    def render(*renders: tuple[str, int], dataset: str = "icbin", scenes: int = 2, frames: int = 2,
+               scale: float = 0.25, bop_path: Path | None = None) -> Path:
+        key = (tuple(renders), dataset, scenes, frames, float(scale), str(bop_path))
+        if key not in made:
+            out = tmp_path_factory.mktemp(f"split_{dataset}")
+            for split, seed in renders:
+                extra = ["--bop-path", str(bop_path)] if bop_path is not None else []
+                r = run_module("datagen.render", "--dataset", dataset, "--renderer", "pyrender", *extra,
+                               "--scenes", str(scenes), "--frames-per-scene", str(frames), "--image-scale",
+                               str(scale), "--seed", str(seed), "--split", split, "--out", str(out))
+                assert r.returncode == 0, r.stderr[-2000:]
+            made[key] = (out, _digests(out))
+        return made[key][0]
+
+    yield render
+    for out, rendered in made.values():
+        now = _digests(out)
+        changed = sorted(k for k in rendered.keys() | now.keys() if rendered.get(k) != now.get(k))
+        assert not changed, f"tests wrote into the shared split {out}: {changed[:20]}"
+
+
+@pytest.fixture(scope="session")
+def tiny_split(render_split) -> Path:
     """The ``--out`` folder of a tiny IC-BIN render, made once per test session and shared, read-only,
-    by the tests of the learned half and the evaluation.
+    by the tests of the learned half and the evaluation (:func:`render_split`).
 
     Contents (``python -m datagen.render --dataset icbin --renderer pyrender --image-scale 0.25
     --scenes 2 --frames-per-scene 2``, images 160 x 120 px, built-in stand-in models 1 and 2)::
@@ -75,20 +120,9 @@ def tiny_split(tmp_path_factory) -> Path:
         OUT/icbin/test/000000, 000001        --seed 11, 2 frames each, same files
 
     Tests must not write into it: one that edits, deletes or adds files copies what it needs into
-    its own ``tmp_path`` first (``shutil.copytree``). At the end of the session every file is
-    checked against its bytes after rendering, so a test that wrote into the folder fails."""
-    out = tmp_path_factory.mktemp("tiny_split")
-    for split, seed in TINY_SPLIT_RENDERS:
-        r = run_module("datagen.render", "--dataset", "icbin", "--renderer", "pyrender",
-                       "--scenes", str(TINY_SPLIT_SCENES), "--frames-per-scene", str(TINY_SPLIT_FRAMES),
-                       "--image-scale", str(TINY_SPLIT_SCALE), "--seed", str(seed), "--split", split,
-                       "--out", str(out))
-        assert r.returncode == 0, r.stderr[-2000:]
-    rendered = _digests(out)
-    yield out
-    now = _digests(out)
-    changed = sorted(k for k in rendered.keys() | now.keys() if rendered.get(k) != now.get(k))
-    assert not changed, f"tests wrote into the shared tiny split {out}: {changed[:20]}"
+    its own ``tmp_path`` first (``shutil.copytree``)."""
+    return render_split(*TINY_SPLIT_RENDERS, scenes=TINY_SPLIT_SCENES, frames=TINY_SPLIT_FRAMES,
+                        scale=TINY_SPLIT_SCALE)
 
 
 def copy_frames(dataset_dir: Path, dst: Path, split: str, scene_id: int, im_ids: list[int]) -> Path:

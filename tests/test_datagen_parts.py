@@ -12,13 +12,7 @@ from datagen.scene.textures import make_texture
 from dltpose.bop.camera import CameraIntrinsics
 from dltpose.bop.coco import bbox_xywh, rle_decode, rle_encode
 from dltpose.bop.gt_exr import GtFrame, read_gt_exr, write_gt_exr
-from dltpose.datasets import open_dataset
 from dltpose.errors import BopFormatError
-
-
-@pytest.fixture(scope="module")
-def icbin():
-    return open_dataset("icbin")
 
 
 def test_scene_sampling_is_deterministic_and_follows_the_recipe(icbin):

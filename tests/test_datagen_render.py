@@ -37,11 +37,9 @@ def digest(root: Path) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def run_a(tmp_path_factory):
-    out = tmp_path_factory.mktemp("a")
-    r = render(out)
-    assert "wrote 4 frames of 2 scenes" in r.stdout
-    return out
+def run_a(render_split):
+    """ARGS rendered once (the suite's shared factory): the reference the other runs must equal."""
+    return render_split(("train_pbr", 5))
 
 
 def test_layout_and_files(run_a):
@@ -100,16 +98,10 @@ def test_ground_truth_agrees_with_independent_recomputation(run_a):
                 assert np.abs(g.radial_mm[rows, cols] - radial).max() < 1e-3
                 nocs = (obj - infos[p.obj_id].min_mm) / infos[p.obj_id].size_mm
                 assert np.abs(g.nocs[rows, cols] - nocs).max() < 1e-5
-                # the pixels' 3D points lie on the model's surface in the annotated pose
-                from scipy.spatial import cKDTree
-                from dltpose.geometry.shape import sample_surface
-                surf, normals = sample_surface(bop.load_model(d / "models" / f"obj_{p.obj_id:06d}.ply"), 60000,
-                                               seed=0, return_normals=True)
-                # every pixel, not the median: its distance to the plane of the nearest surface sample's
-                # face (exact for flat faces), and no pixel far from all samples
-                dist, j = cKDTree(surf).query(obj)
-                off = np.abs(np.einsum("ij,ij->i", normals[j], obj - surf[j]))
-                assert off.max() < 0.5 and dist.max() < 2.0, (off.max(), dist.max())
+                # every pixel's 3D point lies on the model's surface in the annotated pose: its exact
+                # distance to the nearest triangle, the maximum over the pixels (not the median)
+                mesh = bop.load_model(d / "models" / f"obj_{p.obj_id:06d}.ply")
+                assert _surface_distance(mesh, obj).max() < 0.05
                 checked += 1
             assert (g.radial_mm[g.instance == 0] == 0).all() and (g.nocs[g.instance == 0] == 0).all()
             for a in (a for a in coco["annotations"] if a["image_id"] == im):
@@ -117,6 +109,18 @@ def test_ground_truth_agrees_with_independent_recomputation(run_a):
                          and p.obj_id == a["category_id"])
                 assert np.array_equal(rle_decode(a["segmentation"]), g.instance == k + 1)
     assert checked > 5
+
+
+def _surface_distance(mesh, pts: np.ndarray, chunk: int = 64) -> np.ndarray:
+    """(N,) exact distance (mm) of each point to the nearest triangle of ``mesh`` (all pairs)."""
+    from trimesh.triangles import closest_point
+    tri = mesh.vertices[mesh.faces]
+    out = np.empty(len(pts))
+    for a in range(0, len(pts), chunk):
+        q = pts[a:a + chunk]
+        c = closest_point(np.tile(tri, (len(q), 1, 1)), np.repeat(q, len(tri), axis=0))
+        out[a:a + chunk] = np.linalg.norm(c - np.repeat(q, len(tri), axis=0), axis=1).reshape(len(q), -1).min(1)
+    return out
 
 
 def test_same_bytes_across_shards_and_workers(run_a, tmp_path):

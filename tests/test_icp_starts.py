@@ -17,12 +17,6 @@ from dltpose.geometry.shape import sample_surface
 
 
 @pytest.fixture(scope="module")
-def carton():
-    from dltpose.datasets.builtin_models import make_juice_carton
-    return make_juice_carton()
-
-
-@pytest.fixture(scope="module")
 def carton_surface(carton):
     return sample_surface(carton, 20000, seed=0, return_normals=True)
 

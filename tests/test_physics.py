@@ -24,11 +24,6 @@ SCENE_ID, SEED = 1, 0          # an IC-BIN bin scene of 20 bodies (17 targets, 3
 TOL_MM = 3.0                   # bodies may touch the walls and sink a fraction of a mm into them
 
 
-@pytest.fixture(scope="module")
-def icbin():
-    return open_dataset("icbin")
-
-
 @lru_cache(maxsize=None)
 def _model_vertices(path: str) -> np.ndarray:
     return load_model(path).vertices

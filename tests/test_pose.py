@@ -203,12 +203,6 @@ def test_ransac_rejects_bad_input():
 # --------------------------------------------------------------------------- ICP
 
 
-@pytest.fixture(scope="module")
-def carton():
-    from dltpose.datasets.builtin_models import make_juice_carton
-    return make_juice_carton()
-
-
 def _scene(mesh, rng, n_obs=3000, noise_mm=0.0, seed=1):
     """Model samples (object frame) and camera-facing observed points (camera frame) of
     ``mesh`` under a random pose about 700 mm in front of the camera."""

@@ -219,10 +219,9 @@ SYM_IDS = {"c2": 1, "d2": 2, "d4": 3, "can": 4}
 
 
 @pytest.fixture(scope="module")
-def symparts(tmp_path_factory) -> Path:
+def symparts(tmp_path_factory, render_split) -> Path:
     """``--out`` of a tiny render (pyrender, 320 x 240, 1 scene x 3 frames) of the custom dataset
     ``symparts`` (ROOT/symparts/models: the four objects above, with their models_info)."""
-    from conftest import run_module
     from dltpose.bop.layout import models_info_path
     from dltpose.bop.models_info import save_models_info
     from dltpose.bop.ply import write_ply
@@ -241,13 +240,8 @@ def symparts(tmp_path_factory) -> Path:
     (root / "symparts" / "dataset.yaml").write_text(
         "symmetric_obj_ids: [1, 2, 3, 4]\nrecipe:\n  instances: [4, 4]\n  duplicates: false\n  distractors: [0, 2]\n"
         "  camera_radius_m: [0.45, 0.7]\n  camera_elevation_deg: [35.0, 85.0]\n")
-    out = tmp_path_factory.mktemp("symparts")
-    for split, seed in (("train_pbr", 5), ("test", 6)):
-        r = run_module("datagen.render", "--dataset", "symparts", "--bop-path", str(root), "--renderer", "pyrender",
-                       "--scenes", "1", "--frames-per-scene", "3", "--image-scale", "0.5", "--seed", str(seed),
-                       "--split", split, "--out", str(out))
-        assert r.returncode == 0, r.stderr[-3000:]
-    return out
+    return render_split(("train_pbr", 5), ("test", 6), dataset="symparts", scenes=1, frames=3, scale=0.5,
+                        bop_path=root)
 
 
 def test_oracle_radial_on_discrete_symmetries_scores_ar_099_without_icp(symparts, tmp_path):
