@@ -6,8 +6,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -36,7 +38,7 @@ def weights(path: Path) -> dict:
 
 
 def test_training_writes_checkpoints_logs_and_resumes_exactly(data, tmp_path):
-    r = train(data, tmp_path / "full", "--epochs", "2", "--max-steps", "2")
+    r = train(data, tmp_path / "full", "--epochs", "3", "--max-steps", "2")
     assert r.returncode == 0, r.stderr[-3000:]
     m = tmp_path / "full" / "models" / "obj_000002"
     for f in ("last.pt", "best.pt", "model.json"):
@@ -46,10 +48,22 @@ def test_training_writes_checkpoints_logs_and_resumes_exactly(data, tmp_path):
     assert meta["obj_ids"] == [2] and len(meta["objects"]["2"]["keypoints_mm"]) == meta["network"]["n_keypoints"]
     assert "best validation loss" in r.stdout
 
-    r1 = train(data, tmp_path / "split", "--epochs", "1", "--max-steps", "2")
-    assert r1.returncode == 0, r1.stderr[-3000:]
-    r2 = train(data, tmp_path / "split", "--epochs", "2", "--max-steps", "2", "--resume")
-    assert r2.returncode == 0 and "resuming" in r2.stderr, r2.stderr[-3000:]
+    # SIGKILL once epoch 1's checkpoint is written: the kill lands mid-run (killed by the signal,
+    # a checkpoint of epoch 1 or 2 of 3), and --resume continues from it to the same weights
+    cmd = [sys.executable, "-m", "dltpose.train", "--data", str(data), *COMMON, "--out", str(tmp_path / "split"),
+           "--epochs", "3", "--max-steps", "2"]
+    env = {k: v for k, v in os.environ.items() if k != "BOP_PATH"}
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ck = tmp_path / "split" / "models" / "obj_000002" / "last.pt"
+    t0 = time.time()
+    while not ck.is_file() and proc.poll() is None and time.time() - t0 < 300:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    assert proc.wait() == -signal.SIGKILL
+    done = torch.load(ck, weights_only=True)["epoch"]
+    assert done in (0, 1)                                       # epoch 3 never finished
+    r2 = train(data, tmp_path / "split", "--epochs", "3", "--max-steps", "2", "--resume")
+    assert r2.returncode == 0 and f"resuming from {ck} after epoch {done + 1}" in r2.stderr, r2.stderr[-3000:]
     a, b = weights(m / "last.pt"), weights(tmp_path / "split" / "models" / "obj_000002" / "last.pt")
     assert a.keys() == b.keys()
     # Equal in almost every run; once (in a full-suite run, not reproduced alone) the weights

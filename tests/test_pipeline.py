@@ -195,7 +195,7 @@ def _kill_and_check_no_survivor(proc: subprocess.Popen, wait_for) -> list[int]:
     kids = _descendants(proc.pid)
     assert kids, "the process has no children to check"
     os.kill(proc.pid, signal.SIGKILL)
-    proc.wait()
+    assert proc.wait() == -signal.SIGKILL              # killed by the signal, not finished
     t0 = time.monotonic()
     while any(_alive(k) for k in kids) and time.monotonic() - t0 < 15:
         time.sleep(0.1)
