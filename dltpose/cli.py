@@ -60,7 +60,11 @@ def check_output_file(path: str | Path, option: str = "--out") -> Path:
     path = Path(path)
     if path.is_dir():
         raise DltposeError(f"{option} {path}: is a folder; give a file name")
-    check_output_dir(path.parent, option)
+    try:
+        check_output_dir(path.parent, option)
+    except DltposeError as e:
+        reason = str(e).split(": ", 1)[1] if ": " in str(e) else str(e)
+        raise DltposeError(f"{option} {path}: its folder {path.parent} {reason}") from None
     return path
 
 

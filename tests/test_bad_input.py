@@ -121,3 +121,17 @@ def test_one_definition_of_a_complete_scene(tiny_split, tmp_path):
     a = np.frombuffer(layout.rgb_path(killed, 1).read_bytes(), np.uint8)
     b = np.frombuffer(layout.rgb_path(layout.scene_dir(tiny_split / "icbin" / "train_pbr", 1), 1).read_bytes(), np.uint8)
     assert np.array_equal(a, b)                            # redone, byte for byte (the same seed)
+
+
+def test_output_file_and_folder_checks(tmp_path):
+    from dltpose.cli import check_output_dir, check_output_file
+    from dltpose.errors import DltposeError
+    (tmp_path / "f").write_text("x")
+    assert check_output_dir(tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"
+    assert not (tmp_path / "new").exists()                       # checked, not made
+    assert check_output_file(tmp_path / "new" / "r_icbin-test.csv").name == "r_icbin-test.csv"
+    with pytest.raises(DltposeError, match="is a folder; give a file name"):
+        check_output_file(tmp_path, "--out")
+    with pytest.raises(DltposeError, match=r"--csv .*x\.csv: its folder .*f is a file, not a folder"):
+        check_output_file(tmp_path / "f" / "x.csv", "--csv")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f"]   # the probes left nothing
