@@ -6,7 +6,8 @@
 #
 # Time on the 2-core machine, about 32 minutes: 2,000 pyrender frames with 2 workers ~3.5 min
 # (10.7 frames/s); 80 test frames ~20 s; training 14 epochs x 275 steps of batch 16 ~24 min
-# (0.38 s/step; --patience 1 lets the learning rate drop to 1e-4 inside the budget); inference
+# (0.38 s/step when measured; 0.97 s/step, 63 min, on a later day of the shared machine, see
+# docs/experiments.md; --patience 1 lets the learning rate drop to 1e-4 inside the budget); inference
 # with and without ICP ~1.5 min; evaluation and report ~1 min. Its figures (with the paper's minmax
 # input, before the xyz default) are in docs/measurements.md.
 #
