@@ -30,27 +30,31 @@ def note(message: str) -> None:
     print(f"[dltpose] {message}", file=sys.stderr, flush=True)
 
 
+def _output_dir_problem(path: Path) -> str | None:
+    """Why ``path`` cannot be (or be made) a writable folder, in words; None when it can."""
+    base = path
+    while not base.exists() and base.parent != base:
+        base = base.parent
+    if base.exists() and not base.is_dir():
+        return "is a file, not a folder" if base == path else f"lies under {base}, which is a file, not a folder"
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=base)
+    except OSError as e:
+        return f"cannot write in {base} ({e.strerror or e})"
+    os.close(fd)
+    os.unlink(probe)
+    return None
+
+
 def check_output_dir(path: str | Path, option: str = "--out") -> Path:
     """Check, before any work, that ``path`` is a folder that can be written, or can be made: it
     must not be a file, its nearest existing ancestor must be a folder, and a probe file must be
     creatable there (the probe is removed; nothing else is written). Raises DltposeError naming
     ``option``, the path and the operating system's reason. Returns ``Path(path)``."""
     path = Path(path)
-    base = path
-    while not base.exists():
-        if base.parent == base:
-            break
-        base = base.parent
-    if base.exists() and not base.is_dir():
-        what = "is a file" if base == path else f"lies under {base}, which is a file"
-        raise DltposeError(f"{option} {path}: {what}, not a folder; choose another output folder")
-    try:
-        fd, probe = tempfile.mkstemp(prefix=".write-probe-", dir=base)
-    except OSError as e:
-        raise DltposeError(f"{option} {path}: cannot write in {base} ({e.strerror or e}); choose a folder "
-                           f"you can write to") from None
-    os.close(fd)
-    os.unlink(probe)
+    problem = _output_dir_problem(path)
+    if problem:
+        raise DltposeError(f"{option} {path}: {problem}; choose another output folder")
     return path
 
 
@@ -60,11 +64,9 @@ def check_output_file(path: str | Path, option: str = "--out") -> Path:
     path = Path(path)
     if path.is_dir():
         raise DltposeError(f"{option} {path}: is a folder; give a file name")
-    try:
-        check_output_dir(path.parent, option)
-    except DltposeError as e:
-        reason = str(e).split(": ", 1)[1] if ": " in str(e) else str(e)
-        raise DltposeError(f"{option} {path}: its folder {path.parent} {reason}") from None
+    problem = _output_dir_problem(path.parent)
+    if problem:
+        raise DltposeError(f"{option} {path}: its folder {path.parent} {problem}; choose another output file")
     return path
 
 

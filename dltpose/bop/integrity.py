@@ -13,12 +13,16 @@ minutes in, with a decoder's cryptic message. These checks read a few bytes per 
   finished) or a chunk past the end is an error.
 
 Each check raises :class:`~dltpose.errors.BopFormatError` naming the file and saying, in words,
-what is wrong; a good file returns its (width, height) in pixels.
+what is wrong; a good file returns its (width, height) in pixels. Files are memory-mapped, so
+only the pages these bytes lie in are read.
 """
 from __future__ import annotations
 
+import mmap
 import struct
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Iterator
 
 from dltpose.errors import BopFormatError
 
@@ -29,9 +33,16 @@ _EXR_TILED, _EXR_DEEP, _EXR_MULTIPART = 0x200, 0x800, 0x1000
 _MAX_HEADER = 1 << 20
 
 
-def _read(path: Path) -> bytes:
+@contextmanager
+def _mapped(path: Path) -> Iterator[bytes]:
+    """The file's bytes, memory-mapped: slicing reads only the pages it touches (b"" when empty)."""
     try:
-        return path.read_bytes()
+        with open(path, "rb") as f:
+            if f.seek(0, 2) == 0:
+                yield b""
+                return
+            with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as m:
+                yield m
     except FileNotFoundError:
         raise BopFormatError(path, None, "file not found") from None
     except OSError as e:
@@ -41,35 +52,40 @@ def _read(path: Path) -> bytes:
 def check_png(path: str | Path) -> tuple[int, int]:
     """(width, height) of a structurally complete PNG file (see the module docstring)."""
     path = Path(path)
-    b = _read(path)
-    if not b.startswith(PNG_SIGNATURE):
-        raise BopFormatError(path, None, f"not a PNG file ({len(b)} bytes, no PNG signature)")
-    if len(b) < 33 or b[12:16] != b"IHDR":
-        raise BopFormatError(path, None, f"truncated PNG: {len(b)} bytes, no complete IHDR header")
-    if not b.endswith(PNG_IEND):
-        raise BopFormatError(path, None, f"truncated PNG: {len(b)} bytes and no closing IEND chunk "
-                                         f"(an interrupted write or copy); re-render or restore it")
-    return struct.unpack(">II", b[16:24])
+    with _mapped(path) as b:
+        if b[:8] != PNG_SIGNATURE:
+            raise BopFormatError(path, None, f"not a PNG file ({len(b)} bytes, no PNG signature)")
+        if len(b) < 33 or b[12:16] != b"IHDR":
+            raise BopFormatError(path, None, f"truncated PNG: {len(b)} bytes, no complete IHDR header")
+        if b[-len(PNG_IEND):] != PNG_IEND:
+            raise BopFormatError(path, None, f"truncated PNG: {len(b)} bytes and no closing IEND chunk "
+                                             f"(an interrupted write or copy); re-render or restore it")
+        return struct.unpack(">II", b[16:24])
 
 
 def check_jpeg(path: str | Path) -> None:
     """A structurally complete JPEG file: SOI at the start, EOI at the end."""
     path = Path(path)
-    b = _read(path)
-    if not b.startswith(b"\xff\xd8"):
-        raise BopFormatError(path, None, f"not a JPEG file ({len(b)} bytes, no start-of-image marker)")
-    if not b.rstrip(b"\x00").endswith(b"\xff\xd9"):
-        raise BopFormatError(path, None, f"truncated JPEG: {len(b)} bytes and no end-of-image marker "
-                                         f"(an interrupted write or copy); re-render or restore it")
+    with _mapped(path) as b:
+        if b[:2] != b"\xff\xd8":
+            raise BopFormatError(path, None, f"not a JPEG file ({len(b)} bytes, no start-of-image marker)")
+        if not b[-4096:].rstrip(b"\x00").endswith(b"\xff\xd9"):
+            raise BopFormatError(path, None, f"truncated JPEG: {len(b)} bytes and no end-of-image marker "
+                                             f"(an interrupted write or copy); re-render or restore it")
 
 
 def check_exr(path: str | Path) -> tuple[int, int]:
     """(width, height) of a structurally complete single-part scanline OpenEXR file (see the
     module docstring); tiled, deep and multi-part files get the header check only."""
     path = Path(path)
-    b = _read(path)
+    with _mapped(path) as b:
+        return _check_exr(path, b)
+
+
+def _check_exr(path: Path, b) -> tuple[int, int]:
+    """:func:`check_exr` on the file's bytes ``b`` (bytes or a memory map)."""
     n = len(b)
-    if not b.startswith(EXR_MAGIC) or n < 8:
+    if n < 8 or b[:4] != EXR_MAGIC:
         raise BopFormatError(path, None, f"not an OpenEXR file ({n} bytes, no OpenEXR magic number)")
     flags = struct.unpack("<I", b[4:8])[0]
     pos, window, header_done = 8, None, False
