@@ -5,9 +5,10 @@ One way through the package, each part reading only those before it:
 :mod:`datagen.scene` (the description: :class:`~datagen.scene.Scene` and its sampling from a
 preset and a seed), :mod:`datagen.physics` (settles the drop poses in Blender's rigid-body world,
 through :mod:`datagen.blender_io`), :mod:`datagen.renderers` (scene + view -> one frame's images),
-:mod:`datagen.annotate` and :mod:`datagen.writer` (images + scene -> BOP files),
+:mod:`datagen.instance_info` and :mod:`datagen.writer` (images + scene -> BOP files),
 :mod:`datagen.job` (one scene end to end), :mod:`datagen.runners` and :mod:`datagen.ray_backend`
-(many scenes), :mod:`datagen.render` (the command).
+(many scenes), :mod:`datagen.render` (the command); :mod:`datagen.annotate` writes the EXRs of
+an official BOP split from its poses and masks with the same geometry pass.
 
 Builds on :mod:`dltpose.bop` (the data format), :mod:`dltpose.datasets.presets` (scene recipes) and
 :mod:`dltpose.datasets` (the object models)."""

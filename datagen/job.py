@@ -72,17 +72,26 @@ def prepare_dataset_dir(source: DatasetSource, out: Path, camera: CameraIntrinsi
             shutil.copyfile(source.model_path(obj_id), tmp)
             tmp.replace(dst)
     save_models_info(models_info_path(models), {i: source.models_info[i] for i in source.obj_ids})
+    return prepare_keypoints(out, {i: source.model_path(i) for i in source.obj_ids}, user_keypoints, seed)
+
+
+def prepare_keypoints(dataset_dir: Path, model_paths: dict[int, Path], user_keypoints: Path | None,
+                      seed: int) -> dict[int, np.ndarray]:
+    """Make ``dataset_dir/keypoints/obj_OBJID.json`` for every object of ``model_paths`` (object
+    id -> its PLY) and return the keypoints (N_k, 3) mm by object id: copied from the folder
+    ``user_keypoints`` when given, else kept when already there (a resumed run keeps the
+    keypoints its radial maps use), else computed by ``make_keypoints(..., "auto", seed)``."""
     out_kp = {}
-    for obj_id in source.obj_ids:
-        dst = keypoints_path(keypoints_dir(out), obj_id)
+    for obj_id, model in model_paths.items():
+        dst = keypoints_path(keypoints_dir(dataset_dir), obj_id)
         if user_keypoints is not None:
             ks = load_keypoints(keypoints_path(user_keypoints, obj_id))
             save_keypoints(dst, ks)
         elif dst.is_file():
-            ks = load_keypoints(dst)       # a resumed run keeps the keypoints its radial maps use
+            ks = load_keypoints(dst)
         else:
             from dltpose.bop.models import load_model
-            ks = make_keypoints(load_model(source.model_path(obj_id)), "auto", seed=seed)
+            ks = make_keypoints(load_model(model), "auto", seed=seed)
             ks.obj_id = obj_id
             save_keypoints(dst, ks)
         out_kp[obj_id] = ks.keypoints

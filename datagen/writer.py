@@ -8,7 +8,7 @@ For a scene folder ``OUT/DATASET/SPLIT/SCENEID/`` a :class:`SceneWriter` writes,
 ``.incomplete`` marks the folder from its creation until then (the markers and what makes a scene
 complete: :func:`dltpose.bop.layout.scene_is_complete`). Every file goes through a temporary name
 and a rename.
-The per-instance annotations (BOP's gt_info, COCO's) are computed by :mod:`datagen.annotate`.
+The per-instance annotations (BOP's gt_info, COCO's) are computed by :mod:`datagen.instance_info`.
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.annotate import coco_annotation, coco_document, gt_info_from_pixels, instance_pixels
+from datagen.instance_info import coco_annotation, coco_document, gt_info_from_pixels, instance_pixels
 from datagen.renderers import FrameImages
 from datagen.scene import CameraView, Scene
 from dltpose.bop import layout

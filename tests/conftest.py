@@ -155,3 +155,40 @@ def random_rotations(rng: np.random.Generator, n: int) -> np.ndarray:
     q = q * np.sign(np.diagonal(r, axis1=1, axis2=2))[:, None, :]
     q[np.linalg.det(q) < 0, :, 0] *= -1
     return q
+
+
+def official_train_pbr(dataset_dir: Path, dst: Path, split: str = "train_pbr", repeat: int = 1) -> Path:
+    """Copy a generated ``OUT/DATASET`` into the form of an official BOP ``train_pbr`` release at
+    ``dst`` (``ROOT/DATASET``): RGB as ``rgb/IMID.jpg``, no ``gt/`` EXRs, no ``keypoints/``, no
+    writer markers (so scenes are complete as published), only ``split``. With ``repeat`` > 1
+    every scene lists its frames ``repeat`` times under new image ids (same files, same poses), a
+    longer split for tests that need one. Returns ``dst``."""
+    from dltpose.bop import layout
+    from dltpose.bop.images import read_rgb, write_rgb
+
+    dst.mkdir(parents=True)
+    shutil.copy2(dataset_dir / "camera.json", dst / "camera.json")
+    shutil.copytree(dataset_dir / "models", dst / "models")
+    for sid in layout.scene_ids(dataset_dir / split):
+        src, out = layout.scene_dir(dataset_dir / split, sid), layout.scene_dir(dst / split, sid)
+        docs = {f: json.loads((src / f).read_text()) for f in ("scene_gt.json", "scene_gt_info.json",
+                                                                "scene_camera.json")}
+        ims = sorted(int(k) for k in docs["scene_camera.json"])
+        n = len(ims)
+        new = {f: {} for f in docs}
+        for r in range(repeat):
+            for j, im in enumerate(ims):
+                nid = r * n + j
+                for f, d in docs.items():
+                    new[f][str(nid)] = d[str(im)]
+                write_rgb(layout.rgb_path(out, nid, ".jpg"), read_rgb(layout.rgb_path(src, im)))
+                (out / "depth").mkdir(exist_ok=True)
+                shutil.copy2(layout.depth_path(src, im), layout.depth_path(out, nid))
+                for k in range(len(docs["scene_gt.json"][str(im)])):
+                    for visib in (False, True):
+                        p = layout.mask_path(out, nid, k, visib=visib)
+                        p.parent.mkdir(exist_ok=True)
+                        shutil.copy2(layout.mask_path(src, im, k, visib=visib), p)
+        for f, d in new.items():
+            (out / f).write_text(json.dumps(d))
+    return dst

@@ -11,6 +11,7 @@ import pytest
 
 from conftest import run_module
 from dltpose.bop import layout
+from dltpose.bop.images import write_rgb
 from dltpose.bop.integrity import check_exr, check_jpeg, check_png
 from dltpose.errors import BopFormatError
 
@@ -61,8 +62,11 @@ def test_file_checks_on_real_frames_and_cut_copies(tiny_split, tmp_path):
         check_png(_cut(png, tmp_path / "cut.png", png.stat().st_size - 3))
     with pytest.raises(BopFormatError, match="not a PNG"):
         check_png(exr)
-    (tmp_path / "a.jpg").write_bytes(b"\xff\xd8" + bytes(100) + b"\xff\xd9\x00\x00")
-    check_jpeg(tmp_path / "a.jpg")
+    write_rgb(tmp_path / "a.jpg", np.zeros((7, 13, 3), np.uint8))
+    assert check_jpeg(tmp_path / "a.jpg") == (13, 7)                  # (width, height) from its frame header
+    (tmp_path / "c.jpg").write_bytes(b"\xff\xd8" + bytes(100) + b"\xff\xd9\x00\x00")
+    with pytest.raises(BopFormatError, match="start-of-frame"):
+        check_jpeg(tmp_path / "c.jpg")
     (tmp_path / "b.jpg").write_bytes(b"\xff\xd8" + bytes(100))
     with pytest.raises(BopFormatError, match="end-of-image"):
         check_jpeg(tmp_path / "b.jpg")

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from datagen.annotate import gt_info
+from datagen.instance_info import gt_info
 from datagen.job import scaled_camera
 from datagen.scene import TextureSpec
 from datagen.scene.sample import look_at, sample_scene, sample_views, scene_rng
@@ -120,7 +120,7 @@ def test_scaled_camera_keeps_pixel_centres():
 
 
 def test_gt_info_from_pixels_equals_the_mask_computation(rng):
-    from datagen.annotate import gt_info_from_pixels, instance_pixels
+    from datagen.instance_info import gt_info_from_pixels, instance_pixels
     inst = rng.integers(0, 4, (40, 50)).astype(np.uint32)
     inst[:10] = 0
     depth = rng.random((40, 50)).astype(np.float32)

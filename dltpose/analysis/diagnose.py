@@ -438,10 +438,7 @@ def diagnose(run: Path, data: Path, dataset: str = "icbin", split: str = "test",
             gt_infos[sid] = load_scene_gt_info(layout.scene_gt_info_path(sdir))
             cams[sid] = load_scene_camera(layout.scene_camera_path(sdir))
         cam = cams[sid][im]
-        rgb_path = layout.rgb_path(sdir, im)
-        if not rgb_path.is_file() and layout.rgb_path(sdir, im, ".jpg").is_file():
-            rgb_path = layout.rgb_path(sdir, im, ".jpg")
-        rgb = read_rgb(rgb_path)
+        rgb = read_rgb(layout.image_path(sdir, im))
         depth = read_depth(layout.depth_path(sdir, im), cam.depth_scale)
         dets = [d for d in oracle_detections(sdir, im, gts[sid], gt_infos[sid]) if d.obj_id in obj_ids]
         if not dets:

@@ -5,15 +5,16 @@ minutes in, with a decoder's cryptic message. These checks read a few bytes per 
 
 * PNG: the signature, the IHDR chunk (width, height) and the closing IEND chunk at the very end
   (a truncated PNG lacks it);
-* JPEG: the start-of-image marker and the end-of-image marker at the end (trailing zero bytes
-  allowed);
+* JPEG: the start-of-image marker, the start-of-frame segment (width, height) and the
+  end-of-image marker at the end (trailing zero bytes allowed);
+* TIFF (ITODD's gray images): the header only;
 * OpenEXR (single-part scanline, as :mod:`dltpose.bop.gt_exr` writes): the magic number, the
   header's attributes (dataWindow gives the size), then the chunk offset table, every chunk's
   8-byte header (y, size) and its data within the file. A table of zeros (the writer never
   finished) or a chunk past the end is an error.
 
 Each check raises :class:`~dltpose.errors.BopFormatError` naming the file and saying, in words,
-what is wrong; a good file returns its (width, height) in pixels. Files are memory-mapped, so
+what is wrong; a good file returns its (width, height) in pixels (a TIFF: None). Files are memory-mapped, so
 only the pages these bytes lie in are read.
 """
 from __future__ import annotations
@@ -31,6 +32,7 @@ PNG_IEND = b"\x00\x00\x00\x00IEND\xaeB`\x82"
 EXR_MAGIC = b"\x76\x2f\x31\x01"
 _EXR_TILED, _EXR_DEEP, _EXR_MULTIPART = 0x200, 0x800, 0x1000
 _MAX_HEADER = 1 << 20
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
 
 
 @contextmanager
@@ -63,8 +65,9 @@ def check_png(path: str | Path) -> tuple[int, int]:
         return struct.unpack(">II", b[16:24])
 
 
-def check_jpeg(path: str | Path) -> None:
-    """A structurally complete JPEG file: SOI at the start, EOI at the end."""
+def check_jpeg(path: str | Path) -> tuple[int, int]:
+    """(width, height) of a structurally complete JPEG file: SOI at the start, a start-of-frame
+    segment (the size), EOI at the end."""
     path = Path(path)
     with _mapped(path) as b:
         if b[:2] != b"\xff\xd8":
@@ -72,6 +75,43 @@ def check_jpeg(path: str | Path) -> None:
         if not b[-4096:].rstrip(b"\x00").endswith(b"\xff\xd9"):
             raise BopFormatError(path, None, f"truncated JPEG: {len(b)} bytes and no end-of-image marker "
                                              f"(an interrupted write or copy); re-render or restore it")
+        i = 2
+        while i + 9 <= len(b):          # segments until start-of-scan: FF, marker, 2-byte length
+            if b[i] != 0xFF:
+                break
+            marker = b[i + 1]
+            if marker == 0xFF:
+                i += 1
+                continue
+            (length,) = struct.unpack(">H", b[i + 2:i + 4])
+            if marker in _JPEG_SOF:
+                h, w = struct.unpack(">HH", b[i + 5:i + 9])
+                return w, h
+            if marker == 0xDA:
+                break
+            i += 2 + length
+        raise BopFormatError(path, None, "JPEG without a start-of-frame segment before its image data")
+
+
+def check_tiff(path: str | Path) -> None:
+    """A TIFF file's byte-order mark and magic number (its size needs the first IFD: not read)."""
+    path = Path(path)
+    with _mapped(path) as b:
+        if b[:4] not in (b"II*\x00", b"MM\x00*") or len(b) < 16:
+            raise BopFormatError(path, None, f"not a TIFF file ({len(b)} bytes, no TIFF header)")
+
+
+def check_image(path: str | Path) -> tuple[int, int] | None:
+    """The check of an image file by its extension (.png, .jpg/.jpeg, .tif/.tiff): its (width,
+    height), or None for a TIFF."""
+    ext = Path(path).suffix.lower()
+    if ext == ".png":
+        return check_png(path)
+    if ext in (".jpg", ".jpeg"):
+        return check_jpeg(path)
+    if ext in (".tif", ".tiff"):
+        return check_tiff(path)
+    raise BopFormatError(path, None, f"unsupported image extension {ext!r} (.png, .jpg or .tif)")
 
 
 def check_exr(path: str | Path) -> tuple[int, int]:

@@ -5,7 +5,7 @@
     ROOT/DATASET/camera.json
     ROOT/DATASET/models/obj_OBJID.ply, models_info.json       (OBJID six digits, mm)
     ROOT/DATASET/SPLIT/SCENEID/scene_camera.json, scene_gt.json, scene_gt_info.json
-    ROOT/DATASET/SPLIT/SCENEID/rgb/IMID.png, depth/IMID.png
+    ROOT/DATASET/SPLIT/SCENEID/rgb/IMID.png (or rgb/IMID.jpg, gray/IMID.tif), depth/IMID.png
     ROOT/DATASET/SPLIT/SCENEID/mask/IMID_GTID.png, mask_visib/IMID_GTID.png
     ROOT/DATASET/test_targets_bop19.json
 
@@ -100,6 +100,27 @@ def complete_scene_ids(split_dir: str | Path) -> list[int]:
 
 def rgb_path(scene: str | Path, im_id: int, ext: str = ".png") -> Path:
     return Path(scene) / "rgb" / f"{int(im_id):06d}{ext}"
+
+
+#: Where a frame's image may be, in the order looked for: ``rgb/IMID.png`` (BOP's real test sets and
+#: this project's data), ``rgb/IMID.jpg`` (BOP's train_pbr), ``gray/IMID.tif`` (ITODD).
+IMAGE_CANDIDATES = (("rgb", ".png"), ("rgb", ".jpg"), ("gray", ".tif"))
+
+
+def image_path(scene: str | Path, im_id: int) -> Path:
+    """The image file of frame ``im_id`` of a scene folder: the first of :data:`IMAGE_CANDIDATES`
+    that exists; when none does, ``rgb/IMID.png`` (whose reader then says it is missing, and
+    :func:`missing_image_message` what was looked for)."""
+    for folder, ext in IMAGE_CANDIDATES:
+        p = Path(scene) / folder / f"{int(im_id):06d}{ext}"
+        if p.is_file():
+            return p
+    return rgb_path(scene, im_id)
+
+
+def missing_image_message() -> str:
+    """The words for a frame that has none of :data:`IMAGE_CANDIDATES`."""
+    return "file not found (nor " + ", ".join(f"{f}/IMID{e}" for f, e in IMAGE_CANDIDATES[1:]) + ")"
 
 
 def depth_path(scene: str | Path, im_id: int) -> Path:

@@ -145,10 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                            load_scene_gt_info(gi_p) if gi_p.is_file() else None)}
         cams, gt, gi = cache[sid]
         cam = cams[im]
-        rgb_path = layout.rgb_path(sdir, im)
-        if not rgb_path.is_file() and layout.rgb_path(sdir, im, ".jpg").is_file():
-            rgb_path = layout.rgb_path(sdir, im, ".jpg")
-        rgb = read_rgb(rgb_path)
+        rgb = read_rgb(layout.image_path(sdir, im))
         depth = read_depth(layout.depth_path(sdir, im), cam.depth_scale)
         t_img = time.perf_counter()
         if detector is None:

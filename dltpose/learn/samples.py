@@ -93,7 +93,13 @@ def load_object_specs(dataset_dir: str | Path, obj_ids: Sequence[int] | None = N
     for obj_id in ids:
         if obj_id not in infos:
             raise BopFormatError(info_path, f"object {obj_id}", f"missing (objects listed: {sorted(infos)})")
-        ks = load_keypoints(layout.keypoints_path(kdir, obj_id))
+        kp = layout.keypoints_path(kdir, obj_id)
+        if keypoints_dir is None and not kp.is_file():
+            raise BopFormatError(kp, None, f"file not found: the radial targets refer to the keypoints that "
+                                           f"datagen.render (or, for a BOP split it did not make, python -m "
+                                           f"datagen.annotate --bop-path {dataset_dir.parent} --dataset "
+                                           f"{dataset_dir.name} --split SPLIT) writes there")
+        ks = load_keypoints(kp)
         try:
             symmetry_group(infos[obj_id])
         except SymmetryGroupError as e:
@@ -106,13 +112,13 @@ def load_object_specs(dataset_dir: str | Path, obj_ids: Sequence[int] | None = N
 
 def check_split_files(split_dir: Path, scene_ids: Sequence[int] | None = None, progress: bool = True) -> int:
     """Read the structure (:mod:`dltpose.bop.integrity`: headers, sizes, no pixels) of every
-    frame's files that training reads, ``rgb/IMID.png`` (or ``.jpg``), ``depth/IMID.png`` and
+    frame's files that training reads, its image (:func:`dltpose.bop.layout.image_path`), ``depth/IMID.png`` and
     ``gt/IMID.exr``, in the complete scenes ``scene_ids`` (None: all) of ``split_dir``, frames
     listed by each scene_camera.json; their sizes must agree. The first bad file raises
     BopFormatError naming it. Returns the number of frames checked."""
     from tqdm import tqdm
 
-    from dltpose.bop.integrity import check_exr, check_jpeg, check_png
+    from dltpose.bop.integrity import check_exr, check_image, check_png
 
     split_dir = Path(split_dir)
     frames = []
@@ -121,16 +127,18 @@ def check_split_files(split_dir: Path, scene_ids: Sequence[int] | None = None, p
         frames += [(scene, im) for im in sorted(load_scene_camera(layout.scene_camera_path(scene)))]
     for scene, im in tqdm(frames, unit="frame", desc="checking files", file=sys.stderr,
                           disable=None if progress else True):
-        rgb = layout.rgb_path(scene, im)
-        if rgb.is_file():
-            size = check_png(rgb)
-        else:
-            jpg = layout.rgb_path(scene, im, ".jpg")
-            if not jpg.is_file():
-                raise BopFormatError(rgb, None, "file not found (nor the .jpg)")
-            check_jpeg(jpg)
-            size = None
-        for path, check in ((layout.depth_path(scene, im), check_png), (layout.gt_exr_path(scene, im), check_exr)):
+        image = layout.image_path(scene, im)
+        if not image.is_file():
+            raise BopFormatError(image, None, layout.missing_image_message())
+        size = check_image(image)
+        exr = layout.gt_exr_path(scene, im)
+        if not exr.is_file():
+            root, name = split_dir.parent.parent, split_dir.parent.name
+            raise BopFormatError(exr, None, f"file not found: training needs the per-frame ground-truth EXRs, which "
+                                            f"datagen.render writes; for a split it did not make (such as BOP's own "
+                                            f"train_pbr) write them with python -m datagen.annotate --bop-path {root} "
+                                            f"--dataset {name} --split {split_dir.name}")
+        for path, check in ((layout.depth_path(scene, im), check_png), (exr, check_exr)):
             got = check(path)
             if size is not None and tuple(got) != tuple(size):
                 raise BopFormatError(path, None, f"{got[0]} x {got[1]} px, but the frame's RGB image is "
@@ -233,8 +241,9 @@ class Frame:
 
 
 def load_frame(scene: Path, im_id: int, depth_scale: float) -> Frame:
-    """Read rgb/IMID.png, depth/IMID.png and gt/IMID.exr of a scene folder; sizes must agree."""
-    rgb = read_rgb(layout.rgb_path(scene, im_id))
+    """Read the image (:func:`dltpose.bop.layout.image_path`), depth/IMID.png and gt/IMID.exr of a
+    scene folder; sizes must agree."""
+    rgb = read_rgb(layout.image_path(scene, im_id))
     depth_file = layout.depth_path(scene, im_id)
     depth = read_depth(depth_file, depth_scale)
     exr_file = layout.gt_exr_path(scene, im_id)

@@ -18,12 +18,14 @@ Passes per frame (timings keys), in :mod:`.renderer`
   writes every fragment's object index + 1, as an exact 24-bit colour, to a second colour
   attachment and its depth to the depth buffer: the geometry of the frame costs no pass of its own.
 * ``seg``: ``object_index`` and ``depth_mm`` read back from that pass (with ``msaa=True`` or
-  ``rgb=False``: from a separate single-sample pass, pyrender's segmentation shader, into this
-  package's framebuffer). Single-sample, no blending, no dithering: every pixel is evaluated at
-  its centre (OpenCV: pixel (u, v) = (column, row) has its centre at integer coordinates) and is
-  entirely one object or the background; the depth is that fragment's. pyrender's own
-  ``RenderFlags.SEG`` path renders into its 4x multisampled framebuffer and linearises depth in
-  float32; it is not used.
+  ``rgb=False``: from a separate single-sample pass of the geometry program,
+  :data:`.shaders.GEOM_VS`, into this package's framebuffer). Single-sample, no blending, no
+  dithering: every pixel is evaluated at its centre (OpenCV: pixel (u, v) = (column, row) has its
+  centre at integer coordinates) and is entirely one object or the background. The 24-bit depth
+  buffer only decides which surface is in front; the depth is that fragment's camera z, written
+  as float32 to a third attachment (perspective-correct, so exact on a planar triangle up to
+  float32 rounding, about 1e-7 relative). pyrender's own ``RenderFlags.SEG`` path renders into
+  its 4x multisampled framebuffer and linearises depth in float32; it is not used.
 * ``masks``: every target alone (``full_masks``). Its crop (its convex hull's vertices projected
   with K, 1 px margin, clipped to the image; the whole image when it reaches behind the near
   plane; none when its box misses the view frustum) is packed into an atlas, and every target

@@ -18,7 +18,8 @@ from datagen.renderers.pyrender.build import Built, SceneBuilder, scene_signatur
 from datagen.renderers.pyrender.lights import MAX_DIR
 from datagen.renderers.pyrender.projection import (GL_FROM_CV, camera_pose_gl, clip_planes, gl_projection,
                                                    silhouette_crop)
-from datagen.renderers.pyrender.shaders import PBR_FS, PBR_VS, Uniforms, compile_program, index_color, pbr_defines
+from datagen.renderers.pyrender.shaders import (GEOM_FS, GEOM_VS, PBR_FS, PBR_VS, Uniforms, compile_program,
+                                               geom_defines, index_color, pbr_defines)
 from datagen.scene import CameraView, Scene
 from dltpose.bop.camera import CameraIntrinsics
 
@@ -139,7 +140,7 @@ class PyrenderRenderer:
 
         t0 = time.perf_counter()
         if fused:        # the colour pass wrote the index colours to attachment 1, and the depth
-            object_index, depth = self._read_ids(self._gl.GL_COLOR_ATTACHMENT1, znear, zfar)
+            object_index, depth = self._read_ids(self._gl.GL_COLOR_ATTACHMENT1)
         else:
             object_index, depth = self._seg_pass(visible, V, P, znear, zfar)
         t["seg"] = time.perf_counter() - t0
@@ -194,26 +195,28 @@ class PyrenderRenderer:
     # --- per frame: the passes ------------------------------------------------------------------
 
     def _ensure_fbo(self, w: int, h: int) -> None:
-        """Bind (as draw framebuffer) this module's single-sample RGBA8 + depth24 framebuffer,
-        grown to at least w x h."""
+        """Bind (as draw framebuffer, drawing to attachment 0) this module's single-sample
+        framebuffer, grown to at least w x h: RGBA8 colour (0), RGBA8 index colour (1), R32F
+        camera depth (2) and a 24-bit depth buffer."""
         GL = self._gl
         cw, ch = self._fbo_size
         if self._fbo is None or w > cw or h > ch:
             self._delete_fbo()
             w, h = max(w, cw), max(h, ch)
-            cb, ib, db = (int(x) for x in GL.glGenRenderbuffers(3))
-            for rb, fmt in ((cb, GL.GL_RGBA8), (ib, GL.GL_RGBA8), (db, GL.GL_DEPTH_COMPONENT24)):
+            cb, ib, zb, db = (int(x) for x in GL.glGenRenderbuffers(4))
+            for rb, fmt in ((cb, GL.GL_RGBA8), (ib, GL.GL_RGBA8), (zb, GL.GL_R32F), (db, GL.GL_DEPTH_COMPONENT24)):
                 GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, rb)
                 GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, fmt, w, h)
             fb = int(GL.glGenFramebuffers(1))
             GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, fb)
             GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT0, GL.GL_RENDERBUFFER, cb)
             GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT1, GL.GL_RENDERBUFFER, ib)
+            GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT2, GL.GL_RENDERBUFFER, zb)
             GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_DEPTH_ATTACHMENT, GL.GL_RENDERBUFFER, db)
             status = GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER)
             if status != GL.GL_FRAMEBUFFER_COMPLETE:
                 raise RuntimeError(f"offscreen framebuffer {w}x{h} incomplete (status {status:#x})")
-            self._fbo, self._fbo_size = (fb, cb, ib, db), (w, h)
+            self._fbo, self._fbo_size = (fb, cb, ib, zb, db), (w, h)
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self._fbo[0])
         GL.glDrawBuffers(1, [GL.GL_COLOR_ATTACHMENT0])
 
@@ -221,7 +224,7 @@ class PyrenderRenderer:
         if self._fbo is not None:
             GL = self._gl
             GL.glDeleteFramebuffers(1, [self._fbo[0]])
-            GL.glDeleteRenderbuffers(3, list(self._fbo[1:]))
+            GL.glDeleteRenderbuffers(4, list(self._fbo[1:]))
             self._fbo, self._fbo_size = None, (0, 0)
 
     def _draw(self, prim) -> None:
@@ -231,15 +234,13 @@ class PyrenderRenderer:
         prim._unbind()
 
     def _seg_program(self, prim) -> Uniforms:
-        """pyrender's segmentation program for this primitive's vertex layout (cached)."""
-        key = ("seg", int(prim.buf_flags))
+        """The geometry program (:data:`.shaders.GEOM_FS`) for this primitive's vertex layout (cached)."""
+        key = ("geom", int(prim.buf_flags))
         u = self._programs.get(key)
         if u is None:
-            from pyrender.constants import ProgramFlags
-            program = self._r._get_primitive_program(prim, self._pr.RenderFlags.SEG, ProgramFlags.USE_MATERIAL)
-            if not program._in_context():
-                program._add_to_context()
-            u = self._programs[key] = Uniforms(self._gl, program._program_id)
+            u = self._programs[key] = Uniforms(self._gl, compile_program(self._gl, GEOM_VS, GEOM_FS,
+                                                                         geom_defines(prim.buf_flags)))
+            self._own_programs.append(u.pid)
         return u
 
     def _pbr_program(self, prim) -> Uniforms:
@@ -286,6 +287,7 @@ class PyrenderRenderer:
         self._ensure_fbo(W, H)
         GL.glViewport(0, 0, W, H)
         GL.glDisable(GL.GL_SCISSOR_TEST)
+        GL.glDrawBuffers(3, [GL.GL_COLOR_ATTACHMENT0, GL.GL_NONE, GL.GL_COLOR_ATTACHMENT2])
         GL.glClearColor(0.0, 0.0, 0.0, 0.0)
         GL.glClearDepth(1.0)
         GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
@@ -304,22 +306,20 @@ class PyrenderRenderer:
             self._draw(it.geo.prim)
         if current is not None:
             self._gl.glUseProgram(0)
-        return self._read_ids(GL.GL_COLOR_ATTACHMENT0, znear, zfar)
+        return self._read_ids(GL.GL_COLOR_ATTACHMENT0)
 
-    def _read_ids(self, attachment, znear: float, zfar: float):
+    def _read_ids(self, attachment):
         """object_index and depth_mm from this module's framebuffer: the 24-bit index colour of
-        ``attachment`` and the depth buffer, linearised in float64."""
+        ``attachment`` and the float32 camera depth of attachment 2 (0 where no object)."""
         GL = self._gl
         W, H = self.W, self.H
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._fbo[0])
         GL.glReadBuffer(attachment)
         buf = self._read_pixels(W, H, GL.GL_BGRA, GL.GL_UNSIGNED_INT_8_8_8_8_REV, np.uint32)
         idx = (buf & 0xFFFFFF)[::-1].astype(np.int32)
-        d24 = (self._read_pixels(W, H, GL.GL_DEPTH_COMPONENT, GL.GL_UNSIGNED_INT, np.uint32) >> 8)[::-1]
-        depth = np.zeros((H, W), dtype=np.float32)
-        fg = idx > 0
-        ndc = d24[fg].astype(np.float64) * (2.0 / (2 ** 24 - 1)) - 1.0
-        depth[fg] = 2.0 * zfar * znear / (zfar + znear - ndc * (zfar - znear))
+        GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT2)
+        z = self._read_pixels(W, H, GL.GL_RED, GL.GL_FLOAT, np.float32)[::-1]
+        depth = np.where(idx > 0, z, np.float32(0)).astype(np.float32)
         return idx, depth
 
     def _mask_tiles(self, built: Built, targets: list, T_m2c: np.ndarray, in_view: dict, znear: float):
@@ -491,8 +491,9 @@ class PyrenderRenderer:
         GL.glClearDepth(1.0)
         GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
         if with_ids:     # single-sample, so the index colours and depth are those of the seg pass
-            GL.glDrawBuffers(2, [GL.GL_COLOR_ATTACHMENT0, GL.GL_COLOR_ATTACHMENT1])
+            GL.glDrawBuffers(3, [GL.GL_COLOR_ATTACHMENT0, GL.GL_COLOR_ATTACHMENT1, GL.GL_COLOR_ATTACHMENT2])
             GL.glClearBufferfv(GL.GL_COLOR, 1, np.zeros(4, np.float32))
+            GL.glClearBufferfv(GL.GL_COLOR, 2, np.zeros(4, np.float32))
         L = built.lights
         bound: set = set()
         current = None

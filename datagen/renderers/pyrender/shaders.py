@@ -12,8 +12,12 @@ factor squared) and the output is encoded with the exact sRGB curve (pyrender: a
 GLSL twin of :mod:`datagen.renderers.color`. Without MSAA it also writes the object index colour
 to a second attachment (``frag_index``), so the colour pass doubles as the segmentation pass.
 
-The geometry passes use pyrender's own segmentation program; both get their uniforms through
-:class:`Uniforms`. ``GL`` arguments are PyOpenGL's ``OpenGL.GL`` module, imported by the
+The geometry passes use :data:`GEOM_VS` / :data:`GEOM_FS`: the same clip coordinates as the colour
+pass (so the same coverage), a flat colour (the object index, or white for the masks) and, on a
+third attachment (float32), the camera depth z (mm) interpolated perspective-correctly, which is
+exact for a planar triangle up to float32 rounding (about 1e-7 relative) where the 24-bit depth
+buffer's resolution is z^2 / znear * 2^-24 (0.02 mm at 1 m with a 10 mm near plane). Both
+programs get their uniforms through :class:`Uniforms`. ``GL`` arguments are PyOpenGL's ``OpenGL.GL`` module, imported by the
 renderer once the platform is set.
 """
 from __future__ import annotations
@@ -40,8 +44,10 @@ uniform mat4 P;
 uniform mat3 N;
 out vec3 frag_position;
 out vec3 frag_normal;
+out float cam_z;
 void main() {
     frag_position = (M * vec4(position, 1.0)).xyz;
+    cam_z = -(V * (M * inst_m * vec4(position, 1.0))).z;   // as GEOM_VS: the same camera depth
     frag_normal = N * normal;
 #ifdef UV_LOC
     uv = texcoord_0;
@@ -86,8 +92,10 @@ uniform float shadow_bias[MAX_DIR];
 uniform int n_shadow;
 #endif
 uniform vec3 index_color;
+in float cam_z;
 layout(location = 0) out vec4 frag_color;
 layout(location = 1) out vec4 frag_index;         // the seg pass's colour, for the fused pass
+layout(location = 2) out float frag_z;            // the seg pass's camera depth, for the fused pass
 const float PI = 3.141592653589793;
 
 vec3 srgb_to_linear(vec3 c) {
@@ -160,6 +168,32 @@ void main() {
     }
     frag_color = vec4(linear_to_srgb(color), 1.0);
     frag_index = vec4(index_color, 1.0);
+    frag_z = cam_z;
+}
+"""
+
+GEOM_VS = """#version 330 core
+layout(location = 0) in vec3 position;
+layout(location = INST_M_LOC) in mat4 inst_m;
+uniform mat4 M;
+uniform mat4 V;
+uniform mat4 P;
+out float cam_z;
+void main() {
+    cam_z = -(V * (M * inst_m * vec4(position, 1.0))).z;
+    mat4 light_matrix = P * V;          // as PBR_VS and pyrender's segmentation.vert: the same coverage
+    gl_Position = light_matrix * M * inst_m * vec4(position, 1.0);
+}
+"""
+
+GEOM_FS = """#version 330 core
+uniform vec3 color;
+in float cam_z;
+layout(location = 0) out vec4 frag_index;
+layout(location = 2) out float frag_z;
+void main() {
+    frag_index = vec4(color, 1.0);
+    frag_z = cam_z;
 }
 """
 
@@ -233,6 +267,12 @@ def compile_program(GL, vs: str, fs: str, defines: dict) -> int:
     if not GL.glGetProgramiv(pid, GL.GL_LINK_STATUS):
         raise RuntimeError(f"shader link failed: {text(GL.glGetProgramInfoLog(pid))}")
     return pid
+
+
+def geom_defines(buf_flags: int) -> dict:
+    """The ``#define`` of the geometry program for a primitive's vertex layout (:func:`pbr_defines`'
+    instance-matrix location)."""
+    return {"INST_M_LOC": pbr_defines(buf_flags, (0, 0, 0), False)["INST_M_LOC"]}
 
 
 def pbr_defines(buf_flags: int, light_counts: tuple[int, int, int], shadows: bool) -> dict:
