@@ -120,10 +120,11 @@ def test_numbers_and_headline(full):
     assert "| AR with ICP | 0.734 |" in m and "| AR without ICP | 0.613 |" in m
     assert "| 1 | 0.812 | 0.800 | 0.800 | 0.800 | 0.900 | 0.901 | 0.888 | 25 | not recorded |" in m
     assert "| 2 | 0.471 | 0.500 |" in m                                     # obj 2 without ICP
-    assert "| AR | 0.734 | 0.613 | not recorded |" in m                    # IC-BIN: no paper numbers
+    assert "| AR | 0.734 | 0.613 | 0.839 | 0.698 |" in m                  # IC-BIN in the paper's Table 1
+    assert "| AR_VSD | 0.701 | 0.600 | not recorded | not recorded |" in m
     assert "<td>AR with ICP</td><td>0.734</td>" in h                    # mixed column: left-aligned
     assert '<tr><td>1</td><td class="num">0.812</td>' in h
-    assert "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|" in m   # numbers right, notes left
+    assert "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|" in m   # numbers right (the paper column has one)
     # Surface errors 1 ... 100 mm: p50 = 50.5, 9 of 100 below 10 mm; obj 1 has no ground truth.
     assert "| 2 | 1 | 100 | 10.90 | 25.75 | 50.50 | 75.25 | 100.00 | 9.0 |" in m
     assert "1 of 2 instance files hold no ground-truth points" in m
@@ -215,24 +216,36 @@ def test_paper_numbers_and_eval_dir(tmp_path):
     page, md = write_report(run, eval_dir=ev)
     m = md.read_text(encoding="utf-8")
     paper = yaml.safe_load(PAPER_RESULTS.read_text(encoding="utf-8"))
-    assert "| AR in the paper | " + fmt_score(paper["lm"]["AR"]) + " |" in m
-    assert "| AR | 0.734 | not available | " + fmt_score(paper["lm"]["AR"]) + " |" in m
+    assert "| AR in the paper (with / without ICP) | 0.865 / 0.825 |" in m      # LM in Table 1
+    assert "| AR | 0.734 | not available | 0.865 | 0.825 |" in m
+    assert paper["lm"]["with_icp"]["ADD(-S)"] == 0.999
     assert "not available: no " + str(tmp_path / "elsewhere" / "ev_noicp" / "scores.json") in m
     assert "| dataset | lm |" in m and "| split | test |" in m
 
 
-def test_paper_results_file_has_sources_for_every_number():
+def test_paper_results_file_holds_table_1():
     paper = yaml.safe_load(PAPER_RESULTS.read_text(encoding="utf-8"))
-    keys = {"source", "setting", "AR", "AR_VSD", "AR_MSSD", "AR_MSPD", "ADD(-S)", "AUC_ADD-S", "AUC_ADD(-S)",
-            "per_object"}
-    assert {"icbin", "lm", "lmo", "ycbv"} <= set(paper)
-    assert all(v is None for k, v in paper["icbin"].items() if k not in ("source", "per_object"))
-    for ds, entry in paper.items():
-        assert set(entry) == keys, ds
-        numbers = [v for k, v in entry.items() if k not in ("source", "setting", "per_object") and v is not None]
-        assert all(0.0 <= v <= 1.0 for v in numbers), ds
-        if numbers or entry["per_object"]:
-            assert "arXiv:2504.07335" in entry["source"], ds
+    # Table 1 of the paper (../shared/paper/README.md): Mean AR with and without ICP
+    table1 = {"lm": (0.865, 0.825), "lmo": (0.800, 0.725), "ycbv": (0.909, 0.781), "tless": (0.839, 0.778),
+              "tudl": (0.972, 0.968), "itodd": (0.722, 0.626), "hb": (0.929, 0.860), "icbin": (0.839, 0.698)}
+    assert set(paper) == set(table1)
+    metrics = {"AR", "AR_VSD", "AR_MSSD", "AR_MSPD", "ADD(-S)", "AUC_ADD-S", "AUC_ADD(-S)"}
+    for ds, (w, wo) in table1.items():
+        e = paper[ds]
+        assert set(e) == {"source", "setting", "with_icp", "without_icp", "per_object"}, ds
+        assert set(e["with_icp"]) == set(e["without_icp"]) == metrics, ds
+        assert (e["with_icp"]["AR"], e["without_icp"]["AR"]) == (w, wo), ds
+        assert "arXiv:2504.07335, Table 1" in e["source"], ds
+        others = {k: v for part in ("with_icp", "without_icp") for k, v in e[part].items() if k != "AR"}
+        assert all(v is None or 0 <= v <= 1 for v in others.values()), ds
+    # the mean over the seven core datasets (LM excluded): the table's 0.777 without ICP; with ICP
+    # 0.859, where the table prints 0.839 (the file's header says so)
+    core = [d for d in table1 if d != "lm"]
+    assert round(sum(paper[d]["without_icp"]["AR"] for d in core) / 7, 3) == 0.777
+    assert round(sum(paper[d]["with_icp"]["AR"] for d in core) / 7, 3) == 0.859
+    assert "0.859 with ICP" in PAPER_RESULTS.read_text(encoding="utf-8")
+    assert (paper["lmo"]["with_icp"]["ADD(-S)"], paper["lmo"]["without_icp"]["ADD(-S)"]) == (0.910, 0.836)
+    assert (paper["ycbv"]["with_icp"]["AUC_ADD(-S)"], paper["ycbv"]["without_icp"]["AUC_ADD(-S)"]) == (0.974, 0.943)
 
 
 def test_recall_curves_average_vsd_over_tau():

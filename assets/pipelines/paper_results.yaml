@@ -1,112 +1,187 @@
 # Published DLTPose results (Jadhav & Greenspan, "DLTPose: 6DoF Pose Estimation From Accurate
-# Dense Surface Point Estimates", arXiv:2504.07335), shown beside a run's own scores by
-# `python -m pipelines.report`.
+# Dense Surface Point Estimates", arXiv:2504.07335; the LaTeX source is in ../shared/paper/),
+# shown beside a run's own scores by `python -m pipelines.report`.
 #
-# One entry per dataset preset. Scores are fractions in [0, 1], the way dltpose.eval writes them
-# (0.865 = 86.5 %). null means "not recorded": only numbers read from the paper itself belong
-# here, each with its source; nothing is estimated or copied from elsewhere.
+# Source of every number: Table 1 of the paper (tab:bop_ar), "Mean AR" per dataset for DLTPose
+# with and without ICP, and the ADD(-S) / AUC of ADD(-S) columns of the same table for LM, LM-O
+# and YCB-V. Scores are fractions in [0, 1], the way dltpose.eval writes them (0.839 = 83.9 %).
+# null means "not in the paper": nothing is estimated or copied from elsewhere.
 #
 # Keys per dataset:
-#   source:     where the numbers come from (paper version, table, figure)
-#   setting:    what the paper's numbers were measured with, as far as the source says
-#   AR, AR_VSD, AR_MSSD, AR_MSPD, ADD(-S), AUC_ADD-S, AUC_ADD(-S): dataset-level scores
-#   per_object: {obj_id: {the same keys}}
+#   source:       where the numbers come from
+#   setting:      what the paper's numbers were measured with, as far as it says
+#   with_icp:     {AR, AR_VSD, AR_MSSD, AR_MSPD, ADD(-S), AUC_ADD-S, AUC_ADD(-S)}: dataset level, with ICP
+#   without_icp:  the same keys, the network's surface points alone (RANSAC-Umeyama, no ICP)
+#   per_object:   {obj_id: {with_icp: {...}, without_icp: {...}}} (none recorded)
 #
-# The paper evaluates LM, LM-O and YCB-V only; IC-BIN (this project's default) and the other
-# BOP datasets have no published DLTPose numbers.
+# The table's average over the seven BOP core datasets (LM excluded) reads 0.839 with ICP and 0.777
+# without; the mean of its seven columns is 0.777 without ICP but 0.859 with ICP (the printed 0.839
+# repeats the T-LESS and IC-BIN figure). The per-dataset numbers below are as printed.
 
 icbin:
-  source: "not evaluated in the DLTPose paper"
-  setting: null
-  AR: null
-  AR_VSD: null
-  AR_MSSD: null
-  AR_MSPD: null
-  ADD(-S): null
-  AUC_ADD-S: null
-  AUC_ADD(-S): null
+  source: "arXiv:2504.07335, Table 1 (tab:bop_ar): IC-BIN Mean AR with ICP and without ICP"
+  setting: "the BOP protocol on the dataset's test set, one DLTPose network and one Mask R-CNN (ImageNet-pretrained) per object; trained on purely synthetic images (IC-BIN has no real training or validation images)"
+  with_icp:
+    AR: 0.839
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): null
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
+  without_icp:
+    AR: 0.698
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): null
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
   per_object: {}
 
 lm:
-  source: "arXiv:2504.07335v1, abstract: 'Mean Average Recall' 86.5 % on LM (the v2 abstract no longer quotes it); per-metric and per-object numbers not recorded"
-  setting: "as in the paper (the abstract does not say whether with or without ICP)"
-  AR: 0.865
-  AR_VSD: null
-  AR_MSSD: null
-  AR_MSPD: null
-  ADD(-S): null
-  AUC_ADD-S: null
-  AUC_ADD(-S): null
+  source: "arXiv:2504.07335, Table 1 (tab:bop_ar): LM Mean AR with ICP and without ICP, and its ADD(-S) column"
+  setting: "the BOP protocol on the dataset's test set, one DLTPose network and one Mask R-CNN (ImageNet-pretrained) per object; training data expanded with BOP's physics-based renders and PVNet-rendering augmentation"
+  with_icp:
+    AR: 0.865
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): 0.999
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
+  without_icp:
+    AR: 0.825
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): 0.990
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
   per_object: {}
 
 lmo:
-  source: "arXiv:2504.07335v1, abstract: 'Mean Average Recall' 79.7 % on LM-O (the v2 abstract no longer quotes it); per-metric and per-object numbers not recorded"
-  setting: "as in the paper (the abstract does not say whether with or without ICP)"
-  AR: 0.797
-  AR_VSD: null
-  AR_MSSD: null
-  AR_MSPD: null
-  ADD(-S): null
-  AUC_ADD-S: null
-  AUC_ADD(-S): null
+  source: "arXiv:2504.07335, Table 1 (tab:bop_ar): LM-O Mean AR with ICP and without ICP, and its ADD(-S) column"
+  setting: "the BOP protocol on the dataset's test set, one DLTPose network and one Mask R-CNN (ImageNet-pretrained) per object; training data expanded with BOP's physics-based renders and PVNet-rendering augmentation"
+  with_icp:
+    AR: 0.800
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): 0.910
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
+  without_icp:
+    AR: 0.725
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): 0.836
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
   per_object: {}
 
 ycbv:
-  source: "arXiv:2504.07335v1, abstract: 'Mean Average Recall' 89.5 % on YCB-V (the v2 abstract no longer quotes it); per-metric and per-object numbers not recorded"
-  setting: "as in the paper (the abstract does not say whether with or without ICP)"
-  AR: 0.895
-  AR_VSD: null
-  AR_MSSD: null
-  AR_MSPD: null
-  ADD(-S): null
-  AUC_ADD-S: null
-  AUC_ADD(-S): null
+  source: "arXiv:2504.07335, Table 1 (tab:bop_ar): YCB-V Mean AR with ICP and without ICP, and its AUC_ADD(-S) column"
+  setting: "the BOP protocol on the dataset's test set, one DLTPose network and one Mask R-CNN (ImageNet-pretrained) per object; training images not detailed beyond the BOP protocol"
+  with_icp:
+    AR: 0.909
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): null
+    AUC_ADD-S: null
+    AUC_ADD(-S): 0.974
+  without_icp:
+    AR: 0.781
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): null
+    AUC_ADD-S: null
+    AUC_ADD(-S): 0.943
   per_object: {}
 
 tless:
-  source: "not evaluated in the DLTPose paper"
-  setting: null
-  AR: null
-  AR_VSD: null
-  AR_MSSD: null
-  AR_MSPD: null
-  ADD(-S): null
-  AUC_ADD-S: null
-  AUC_ADD(-S): null
+  source: "arXiv:2504.07335, Table 1 (tab:bop_ar): T-LESS Mean AR with ICP and without ICP"
+  setting: "the BOP protocol on the dataset's test set, one DLTPose network and one Mask R-CNN (ImageNet-pretrained) per object; training images not detailed beyond the BOP protocol"
+  with_icp:
+    AR: 0.839
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): null
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
+  without_icp:
+    AR: 0.778
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): null
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
   per_object: {}
 
 tudl:
-  source: "not evaluated in the DLTPose paper"
-  setting: null
-  AR: null
-  AR_VSD: null
-  AR_MSSD: null
-  AR_MSPD: null
-  ADD(-S): null
-  AUC_ADD-S: null
-  AUC_ADD(-S): null
+  source: "arXiv:2504.07335, Table 1 (tab:bop_ar): TUDL Mean AR with ICP and without ICP"
+  setting: "the BOP protocol on the dataset's test set, one DLTPose network and one Mask R-CNN (ImageNet-pretrained) per object; training images not detailed beyond the BOP protocol"
+  with_icp:
+    AR: 0.972
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): null
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
+  without_icp:
+    AR: 0.968
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): null
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
   per_object: {}
 
 hb:
-  source: "not evaluated in the DLTPose paper"
-  setting: null
-  AR: null
-  AR_VSD: null
-  AR_MSSD: null
-  AR_MSPD: null
-  ADD(-S): null
-  AUC_ADD-S: null
-  AUC_ADD(-S): null
+  source: "arXiv:2504.07335, Table 1 (tab:bop_ar): HB Mean AR with ICP and without ICP"
+  setting: "the BOP protocol on the dataset's test set, one DLTPose network and one Mask R-CNN (ImageNet-pretrained) per object; trained with the real images of its validation set (no real training images)"
+  with_icp:
+    AR: 0.929
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): null
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
+  without_icp:
+    AR: 0.860
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): null
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
   per_object: {}
 
 itodd:
-  source: "not evaluated in the DLTPose paper"
-  setting: null
-  AR: null
-  AR_VSD: null
-  AR_MSSD: null
-  AR_MSPD: null
-  ADD(-S): null
-  AUC_ADD-S: null
-  AUC_ADD(-S): null
+  source: "arXiv:2504.07335, Table 1 (tab:bop_ar): ITODD Mean AR with ICP and without ICP"
+  setting: "the BOP protocol on the dataset's test set, one DLTPose network and one Mask R-CNN (ImageNet-pretrained) per object; trained with the real images of its validation set (no real training images)"
+  with_icp:
+    AR: 0.722
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): null
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
+  without_icp:
+    AR: 0.626
+    AR_VSD: null
+    AR_MSSD: null
+    AR_MSPD: null
+    ADD(-S): null
+    AUC_ADD-S: null
+    AUC_ADD(-S): null
   per_object: {}

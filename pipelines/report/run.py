@@ -115,6 +115,13 @@ def read_run(run_dir: Path, eval_dir: Path | None, train_dir: Path | None = None
     return run
 
 
+def paper_score(entry: dict | None, part: str, key: str = "AR"):
+    """One number of a dataset's (or object's) entry of ``paper_results.yaml``: ``part`` is
+    ``with_icp`` or ``without_icp``; None when not recorded."""
+    block = (entry or {}).get(part)
+    return block.get(key) if isinstance(block, dict) else None
+
+
 def generated_datasets(run: Run) -> list[Path]:
     """``TRAIN_DIR/data/DATASET`` folders that hold a ``train_pbr`` split, sorted."""
     return sorted(p for p in (run.train_dir / "data").glob("*") if (p / "train_pbr").is_dir())

@@ -48,7 +48,9 @@ def _section_headline(run: R.Run) -> Section:
             ["total time", total],
             ["run folder", run.run_dir.name]]
     if ds and isinstance(run.paper.get(ds), dict):
-        rows.insert(2, ["AR in the paper", fmt_score(run.paper[ds].get("AR"))])
+        rows.insert(2, ["AR in the paper (with / without ICP)",
+                        f"{fmt_score(R.paper_score(run.paper[ds], 'with_icp'))} / "
+                        f"{fmt_score(R.paper_score(run.paper[ds], 'without_icp'))}"])
     return s.add(Table(["", "value"], rows))
 
 
@@ -71,15 +73,16 @@ def _section_scores(run: R.Run) -> Section:
               + (f"; setting: {paper['setting']}" if paper.get("setting") else "") + ".")
     s.add("Scores are fractions in [0, 1] (3 decimals); the 'all' row pools every target instance.")
     icp, noicp = run.scores.get("icp"), run.scores.get("noicp")
-    s.add(Table(["metric", "with ICP", "without ICP", "paper"],
+    s.add(Table(["metric", "with ICP", "without ICP", "paper with ICP", "paper without ICP"],
                 [[title, fmt_score(icp.get(k)) if icp else "not available",
-                  fmt_score(noicp.get(k)) if noicp else "not available", fmt_score(paper.get(k))]
+                  fmt_score(noicp.get(k)) if noicp else "not available",
+                  fmt_score(R.paper_score(paper, "with_icp", k)), fmt_score(R.paper_score(paper, "without_icp", k))]
                  for title, k in SCORE_COLUMNS]
                 + [["targets", str(int(icp.get("n_targets", 0))) if icp else "not available",
-                    str(int(noicp.get("n_targets", 0))) if noicp else "not available", ""]],
+                    str(int(noicp.get("n_targets", 0))) if noicp else "not available", "", ""]],
                 caption="Dataset level"))
     paper_obj = paper.get("per_object") or {}
-    for key, label in (("icp", "with ICP"), ("noicp", "without ICP")):
+    for key, label, part in (("icp", "with ICP", "with_icp"), ("noicp", "without ICP", "without_icp")):
         sc = run.scores.get(key)
         if sc is None:
             s.add(not_available(f"scores {label}: {run.score_errors[key]}"))
@@ -88,8 +91,8 @@ def _section_scores(run: R.Run) -> Section:
         rows = []
         for obj in sorted(per, key=lambda o: int(o)):
             po = paper_obj.get(int(obj), paper_obj.get(str(obj))) or {}
-            rows.append(_score_row(str(obj), per[obj]) + [fmt_score(po.get("AR"))])
-        rows.append(_score_row("all", sc) + [fmt_score(paper.get("AR"))])
+            rows.append(_score_row(str(obj), per[obj]) + [fmt_score(R.paper_score(po, part))])
+        rows.append(_score_row("all", sc) + [fmt_score(R.paper_score(paper, part))])
         s.add(Table(["obj"] + [t for t, _ in SCORE_COLUMNS] + ["targets", "paper AR"], rows,
                     caption=f"Per object, {label}"))
     return s
@@ -98,7 +101,7 @@ def _section_scores(run: R.Run) -> Section:
 def _section_recall(run: R.Run) -> Section:
     s = Section("Recall vs threshold (Fig. 6)")
     curves = {}
-    for key, label in (("icp", "with ICP"), ("noicp", "without ICP")):
+    for key, label, part in (("icp", "with ICP", "with_icp"), ("noicp", "without ICP", "without_icp")):
         sc = run.scores.get(key)
         if sc is None:
             s.add(not_available(f"{label}: {run.score_errors[key]}"))
