@@ -125,6 +125,22 @@ def tiny_split(render_split) -> Path:
                         scale=TINY_SPLIT_SCALE)
 
 
+TINY_RUN_CROP = 32
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tiny_split, tmp_path_factory) -> Path:
+    """A run folder with one network for both objects trained for 4 steps on the tiny split's
+    train_pbr (crop 32, decoder width 8, instances at least 90 % visible): barely trained, which
+    is what the diagnosis baselines must be able to show, and a real network for the tests of the
+    pose stage's inputs. Shared, read-only."""
+    from dltpose.train import TrainConfig, train
+    out = tmp_path_factory.mktemp("tiny_run")
+    train(TrainConfig(data=str(tiny_split), per_dataset=True, epochs=1, batch_size=4, crop_size=TINY_RUN_CROP,
+                      max_steps=4, decoder_width=8, min_visib=0.9, val_fraction=0.0, device="cpu", out=str(out)))
+    return out
+
+
 def copy_frames(dataset_dir: Path, dst: Path, split: str, scene_id: int, im_ids: list[int]) -> Path:
     """Copy ``dataset_dir`` (``OUT/DATASET``) to ``dst`` with only the frames ``im_ids`` of one scene
     of ``split``: camera.json, models/, keypoints/, and that scene's image files and JSON files

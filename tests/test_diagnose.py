@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import random_rotations
+from conftest import TINY_RUN_CROP, random_rotations
 from dltpose.analysis.command import main as analysis_main
 from dltpose.analysis.diagnose import (MAE_PER_SIGMA, PREDICTORS, interpolate, mean_radius_dm, noise_name, sigma_at,
                                        target_pixels)
@@ -26,20 +26,8 @@ from dltpose.geometry.shape import sample_surface
 from dltpose.pose import umeyama
 from dltpose.pose.icp_starts import half_turns
 
-CROP = 32
+CROP = TINY_RUN_CROP
 SIGMAS = (1.0, 20.0)
-
-
-@pytest.fixture(scope="module")
-def tiny_run(tiny_split, tmp_path_factory):
-    """One network for both objects trained for 4 steps on the tiny split's train_pbr (crop 32,
-    decoder width 8, instances at least 90 % visible): barely trained, which is what the baselines
-    must be able to show."""
-    from dltpose.train import TrainConfig, train
-    out = tmp_path_factory.mktemp("diag_run")
-    train(TrainConfig(data=str(tiny_split), per_dataset=True, epochs=1, batch_size=4, crop_size=CROP, max_steps=4,
-                      decoder_width=8, min_visib=0.9, val_fraction=0.0, device="cpu", out=str(out)))
-    return out
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,7 @@
-"""Ground-truth "detections" from the visible-mask PNGs: the inference's ``--oracle-masks`` mode,
-for ablations (pose error without detection error) and for tests.
+"""Detections that do not come from the run's detector: ground-truth "detections" from the
+visible-mask PNGs (the inference's ``--oracle-masks`` mode, for ablations: pose error without
+detection error, and for tests), and those of a file in the BOP challenge's format
+(``--detections``, :func:`external_image_detections`).
 
 One :class:`~dltpose.detector.predict.Detection` per ``scene_gt.json`` instance of the image whose
 ``visib_fract`` is at least ``min_visib`` and that has visible pixels: ``mask`` read from
@@ -13,6 +15,7 @@ from pathlib import Path
 
 
 from dltpose.bop import layout
+from dltpose.bop.detections import ExternalDetection
 from dltpose.bop.images import read_mask
 from dltpose.bop.scene_gt import GtInfo, GtPose, load_scene_gt, load_scene_gt_info
 from dltpose.detector.data import mask_box_xyxy
@@ -48,3 +51,25 @@ def oracle_detections(scene_dir: str | Path, im_id: int, scene_gt: dict[int, lis
         dets.append(Detection(int(pose.obj_id), float(inf.visib_fract), mask, mask_box_xyxy(mask), gt_id))
     order = sorted(range(len(dets)), key=lambda k: (-dets[k].score, dets[k].gt_id))
     return [dets[k] for k in order]
+
+
+def external_image_detections(entries: list[ExternalDetection], shape: tuple[int, int], path: Path,
+                              obj_ids: set[int], score_thresh: float, skipped: dict[int, int]) -> list[Detection]:
+    """One image's :class:`Detection` list from a detections file's entries (highest score
+    first): those of objects in ``obj_ids`` with score >= ``score_thresh`` and a non-empty mask;
+    the others' objects are counted in ``skipped`` (object id -> count). A mask of another size
+    than the image (``shape`` (H, W)) is an error naming ``path``."""
+    out = []
+    for e in entries:
+        if e.score < score_thresh:
+            continue
+        if e.obj_id not in obj_ids:
+            skipped[e.obj_id] = skipped.get(e.obj_id, 0) + 1
+            continue
+        mask = e.mask()
+        if mask.shape != tuple(shape):
+            raise BopFormatError(path, f"scene {e.scene_id} image {e.im_id} segmentation size",
+                                 f"{mask.shape[0]} x {mask.shape[1]} (H x W), but the image is {shape[0]} x {shape[1]}")
+        if mask.any():
+            out.append(Detection(int(e.obj_id), float(e.score), mask, mask_box_xyxy(mask)))
+    return out

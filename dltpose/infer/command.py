@@ -1,7 +1,7 @@
 """DLTPose inference: RGB-D images to BOP'19 pose estimates.
 
     python -m dltpose.infer --run RUN --data DIR_OR_BOP_ROOT --dataset icbin --split test
-        [--targets FILE] [--oracle-masks] [--no-icp] [--also-without-icp] [--max-images N]
+        [--targets FILE] [--oracle-masks | --detections FILE] [--no-icp] [--also-without-icp] [--max-images N]
         [--points DIR] [--overlays DIR] [--device auto|cpu|cuda[:N]] --out RESULTS.csv
     python -m dltpose.infer --oracle-radial --data DIR --dataset icbin --split test [--crop-size 128] ...
 
@@ -10,8 +10,9 @@
 ground-truth masks, and needs no trained run: the rest of the pose stage runs unchanged, so its
 scores are the pose stage's upper bound and a check that targets and pose stage agree.
 
-Per image: detections (the run's Mask R-CNN in ``RUN/detector``, or the ground-truth visible
-masks with ``--oracle-masks``) → per instance the square crop around its mask (nearest
+Per image: detections (the run's Mask R-CNN in ``RUN/detector``, the ground-truth visible
+masks with ``--oracle-masks``, or a file of detections in the BOP challenge's format with
+``--detections FILE``, :mod:`dltpose.bop.detections`) → per instance the square crop around its mask (nearest
 sampling, so each crop pixel is one original pixel) → the object's network (``RUN/models``;
 all instances of an image that share a network go through it as one batch) → radial maps (dm) on
 the segmented pixels with depth → DLT (refined) → object-frame points, paired with the
@@ -20,7 +21,8 @@ model surface, started from the RANSAC pose and from that pose turned by the sha
 :mod:`dltpose.pose.icp_starts`; the start that fits the depth best wins) → pose. Score = detection
 score × the fraction of the instance's points that the final pose explains (ICP fitness; RANSAC
 inlier ratio with ``--no-icp``). The CSV's time is the wall-clock time of the whole image
-(detection included, image loading excluded).
+(detection included, image loading excluded; with ``--detections``, the file's time for the
+image is added, as BOP asks). ``--score-thresh`` applies to the detector and to ``--detections``.
 
 ``--also-without-icp`` writes a second CSV, ``METHOD-noicp_DATASET-SPLIT.csv`` beside ``--out``,
 from the same network outputs (the RANSAC poses), for the paper's with/without ICP comparison.
@@ -44,13 +46,14 @@ from tqdm import tqdm
 from dltpose import runs
 from dltpose.bop import layout
 from dltpose.bop.camera import load_scene_camera
+from dltpose.bop.detections import load_detections
 from dltpose.bop.images import read_depth, read_rgb, write_rgb
 from dltpose.bop.models_info import load_models_info
 from dltpose.bop.results import PoseEstimate, parse_results_filename, results_filename, save_results
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
 from dltpose.bop.targets import Target, load_targets
 from dltpose.cli import add_device_argument, check_output_file, choose_device, note
-from dltpose.detector.oracle import oracle_detections
+from dltpose.detector.oracle import external_image_detections, oracle_detections
 from dltpose.detector.predict import Detector
 from dltpose.errors import DatasetNotFoundError, DltposeError
 from dltpose.infer.estimate import STAGES, estimate_image
@@ -82,6 +85,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--split", default="test")
     ap.add_argument("--targets", type=Path, help="test_targets_bop19.json-style file naming the images")
     ap.add_argument("--oracle-masks", action="store_true", help="use the ground-truth visible masks instead of the detector")
+    ap.add_argument("--detections", type=Path, metavar="FILE",
+                    help="2D detections in the BOP challenge's JSON format (e.g. BOP's default detections) instead of "
+                         "the run's detector; their per-image time is added to the CSV's")
     ap.add_argument("--oracle-radial", action="store_true",
                     help="radial maps from the split's gt/*.exr (the training targets) instead of a network: the pose "
                          "stage's upper bound; implies --oracle-masks")
@@ -103,6 +109,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.oracle_radial and args.crop_size < 1:
         ap.error("--crop-size must be >= 1")
     args.oracle_masks = args.oracle_masks or args.oracle_radial
+    if args.detections is not None and args.oracle_masks:
+        ap.error("--detections and --oracle-masks (or --oracle-radial) are two sources of masks: give one")
     method, _, _ = parse_results_filename(args.out)
     check_output_file(args.out)
 
@@ -122,8 +130,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         infos = load_models_info(layout.models_info_path(models_dir))
     surfaces = load_surfaces(models_dir, sorted(models), seed=args.seed, infos=infos) if not args.no_icp else {}
     shown = load_surfaces(models_dir, sorted(models), seed=args.seed, infos=infos) if args.overlays and args.no_icp else surfaces
-    detector = None
-    if not args.oracle_masks:
+    detector = external = None
+    if args.detections is not None:
+        external = load_detections(args.detections)
+    elif not args.oracle_masks:
         det_path = args.detector or runs.best_or_last(runs.detector_dir(args.run))
         if not det_path.is_file():
             raise DatasetNotFoundError(f"{det_path}: no detector checkpoint; train one with python -m dltpose.detector.train "
@@ -135,6 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ests, ests0 = [], []
     totals = dict.fromkeys(STAGES, 0.0)
     n_inst = failed = 0
+    skipped_objects: dict[int, int] = {}
     cache: dict[int, tuple] = {}
     for sid, im in tqdm(images, unit="image", desc=f"infer {args.dataset} {args.split}", file=sys.stderr, disable=None):
         sdir = layout.scene_dir(split_dir, sid)
@@ -148,16 +159,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         rgb = read_rgb(layout.image_path(sdir, im))
         depth = read_depth(layout.depth_path(sdir, im), cam.depth_scale)
         t_img = time.perf_counter()
-        if detector is None:
+        t_external = 0.0
+        if external is not None:
+            entries = external.get((sid, im), [])
+            dets = external_image_detections(entries, rgb.shape[:2], args.detections, set(models),
+                                             args.score_thresh, skipped_objects)
+            t_external = max((e.time_s for e in entries), default=0.0)
+        elif detector is None:
             if gt is None:
                 raise DltposeError(f"--oracle-masks needs ground truth: {layout.scene_gt_path(sdir)} not found")
             dets = oracle_detections(sdir, im, gt, gi)
         else:
             dets = detector.detect(rgb, score_thresh=args.score_thresh)
-        t_det = time.perf_counter() - t_img
+        t_det = time.perf_counter() - t_img + t_external
         poses, tm = estimate_image(rgb, depth, cam.K, dets, models, surfaces, device, use_icp=not args.no_icp,
                                    seed=args.seed, image=(sid, im))
-        dt = time.perf_counter() - t_img
+        dt = time.perf_counter() - t_img + t_external
         tm["detect"] = t_det
         for k in STAGES:
             totals[k] += tm[k]
@@ -180,6 +197,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         p0 = args.out.parent / results_filename(f"{method}-noicp", ds_name, split_name)
         save_results(p0, ests0)
         note(f"wrote {p0} (poses before ICP)")
+    if skipped_objects:
+        note(f"{sum(skipped_objects.values())} detections of objects without a trained network were skipped "
+             f"(object: count {dict(sorted(skipped_objects.items()))})")
     n = max(len(images), 1)
     per = ", ".join(f"{k} {1000 * v / n:.0f}" for k, v in totals.items())
     print(f"wrote {len(ests)} estimates for {len(images)} images to {args.out}; ms per image: {per}; "
