@@ -1,19 +1,25 @@
 """Offline evaluation of a trained run on a real BOP test set (or any split in the BOP layout).
 
     python -m pipelines.evaluate_bop --run RUN_DIR --bop-path ROOT --dataset icbin [--split test]
-        [--targets test_targets_bop19.json] [--oracle-masks] [--max-images N] [--workers K]
+        [--targets FILE] [--oracle-masks | --detections FILE] [--max-images N] [--workers K]
         [--device auto|cpu|cuda[:N]] [--out DIR]
 
 Three stages, recorded like the main pipeline's (``DIR/stages/*.json``, ``DIR/pipeline.log``,
 ``DIR/config.yaml``; a rerun skips what is up to date), in ``DIR`` (default
 ``RUN_DIR/bop_eval/DATASET-SPLIT/``):
 
-1. ``dltpose.infer`` on the images BOP's targets list (``--targets``, else
-   ``ROOT/DATASET/test_targets_bop19.json``, else every image of the split) with the run's
-   detector (``RUN_DIR/detector``) or, with ``--oracle-masks``, the split's ground-truth visible
-   masks, and the run's networks (``RUN_DIR/models``); with and without ICP;
+1. ``dltpose.infer`` on the images BOP's targets list (``--targets``, else the dataset's
+   ``test_targets_bop19.json``, else its ``test_targets_bop24.json``, for any test split such as
+   T-LESS's ``test_primesense``; else every image of the split) with the run's detector
+   (``RUN_DIR/detector``), the detections of ``--detections FILE`` (BOP's JSON format, e.g. BOP's
+   default detections) or, with ``--oracle-masks``, the split's ground-truth visible masks, and the
+   run's networks (``RUN_DIR/models``); with and without ICP. The CSVs are named as BOP's
+   submission system wants them, ``dltpose_DATASET-test.csv`` (and ``dltpose-noicp_...``) for every
+   test split, and checked against its rules before they are written
+   (:func:`dltpose.bop.results.check_submission`): ``DIR/results/``;
 2. ``dltpose.eval`` of both CSVs -> ``DIR/eval/scores.json``, ``DIR/eval_noicp/scores.json``;
-3. the report -> ``DIR/report.html``, ``DIR/report.md``.
+3. the report -> ``DIR/report.html``, ``DIR/report.md``, per object and per dataset beside the
+   paper's Table 1 row for the dataset.
 
 Before anything runs the BOP root is checked; a missing file stops with one line naming it, the
 BOP archive that holds it (e.g. ``icbin_models.zip`` from https://bop.felk.cvut.cz/datasets/) and
@@ -29,6 +35,8 @@ from typing import Any, Mapping, Sequence
 import yaml
 
 from dltpose.bop.layout import BOP_PATH_ENV, bop_root, model_ids, models_info_path, scene_ids
+from dltpose.bop.results import submission_split
+from dltpose.bop.targets import TARGETS_FILES, default_targets
 from dltpose import runs
 from dltpose.cli import add_device_argument, check_output_dir, note, run_cli
 from dltpose.datasets import BOP_DATASETS_PAGE
@@ -37,9 +45,6 @@ from pipelines.engine.graph import Context, Plan, Stage, lock_run_dir, run_stage
 from pipelines.engine.runner import Console, RunLog, describe
 from pipelines.stages import detector_checkpoint, evaluate_plan, infer_plan, report_step
 from pipelines.train_from_synthetic import summary_line
-
-TARGETS_FILE = "test_targets_bop19.json"
-
 
 def archive(dataset: str, what: str, split: str = "test") -> str:
     """The BOP archive holding ``what`` (base, models or the split) of ``dataset``."""
@@ -83,16 +88,18 @@ def check_bop_root(root: Path | None, dataset: str, split: str, targets: Path | 
         raise DatasetNotFoundError(f"--targets {targets}: file not found")
     if problems:
         raise _missing(root, dataset, split, problems)
-    if targets is None and split == "test":
-        if (d / TARGETS_FILE).is_file():
-            return d / TARGETS_FILE
-        note(f"{d / TARGETS_FILE} not found (it comes with {archive(dataset, 'base')}): evaluating every image "
-             f"of {d / split}")
+    if targets is None:
+        found = default_targets(d, split)
+        if found is None and submission_split(split) == "test":
+            note(f"{d / TARGETS_FILES[0]} not found (it comes with {archive(dataset, 'base')}): evaluating every "
+                 f"image of {d / split}")
+        return found
     return targets
 
 
 def check_run(run: Path, dataset: str, oracle_masks: bool) -> None:
-    """Check that ``run`` holds trained networks (and a detector unless ``oracle_masks``)."""
+    """Check that ``run`` holds trained networks (and a detector unless ``oracle_masks``, which
+    stands for any source of masks other than the run's detector)."""
     if not runs.trained_model_dirs(run):
         raise DatasetNotFoundError(f"{run}: no trained networks (models/NAME/model.json); train them first with "
                                    f"python -m pipelines.train_from_synthetic --dataset {dataset} --out {run}")
@@ -117,14 +124,16 @@ def _fingerprint(run: Path) -> list:
 def _infer_plan(ctx: Context) -> Plan:
     c = ctx.cfg
     run_det = runs.detector_dir(c["run"])
-    detector = None if c["oracle_masks"] else detector_checkpoint(run_det, str(run_det))
+    detector = None if c["oracle_masks"] or c["detections"] else detector_checkpoint(run_det, str(run_det))
     return infer_plan(c["run"], c["bop_path"], c["dataset"], c["split"], c["device"], detector=detector,
-                      targets=c["targets"], max_images=c["max_images"], points=c["points"], overlays=c["overlays"])
+                      targets=c["targets"], max_images=c["max_images"], points=c["points"], overlays=c["overlays"],
+                      detections=c["detections"], csv_split=submission_split(c["split"]))
 
 
 def _evaluate_plan(ctx: Context) -> Plan:
     c = ctx.cfg
-    return evaluate_plan(c["dataset"], c["bop_path"], c["split"], c["workers"], c["targets"])
+    return evaluate_plan(c["dataset"], c["bop_path"], c["split"], c["workers"], c["targets"],
+                         csv_split=submission_split(c["split"]))
 
 
 def _report_plan(ctx: Context) -> Plan:
@@ -135,8 +144,13 @@ def _report_plan(ctx: Context) -> Plan:
 
 
 def _infer_settings(c: Mapping[str, Any]) -> dict:
-    keys = ("run", "bop_path", "dataset", "split", "targets", "oracle_masks", "max_images", "points", "overlays")
-    return {**{k: c[k] for k in keys}, "checkpoints": _fingerprint(Path(c["run"]))}
+    keys = ("run", "bop_path", "dataset", "split", "targets", "oracle_masks", "detections", "max_images", "points",
+            "overlays")
+    out = {**{k: c[k] for k in keys}, "checkpoints": _fingerprint(Path(c["run"]))}
+    if c["detections"]:
+        st = Path(c["detections"]).stat()
+        out["detections_file"] = [st.st_size, st.st_mtime_ns]
+    return out
 
 
 STAGES: tuple[Stage, ...] = (
@@ -152,8 +166,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--bop-path", help=f"BOP root holding DATASET/ (default: ${BOP_PATH_ENV})")
     ap.add_argument("--dataset", default="icbin")
     ap.add_argument("--split", default="test")
-    ap.add_argument("--targets", type=Path, help=f"targets file (default: ROOT/DATASET/{TARGETS_FILE} for split test)")
+    ap.add_argument("--targets", type=Path, help=f"targets file (default for a test split: ROOT/DATASET/"
+                                                 f"{TARGETS_FILES[0]}, else {TARGETS_FILES[1]})")
     ap.add_argument("--oracle-masks", action="store_true", help="ground-truth visible masks instead of the run's detector")
+    ap.add_argument("--detections", type=Path, metavar="FILE",
+                    help="2D detections in the BOP challenge's JSON format (e.g. BOP's default detections) instead "
+                         "of the run's detector")
     ap.add_argument("--max-images", type=int, help="process at most this many images (quick checks)")
     ap.add_argument("--workers", type=int, default=1, help="worker processes of dltpose.eval")
     add_device_argument(ap)
@@ -164,16 +182,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.workers < 1 or (args.max_images is not None and args.max_images < 1):
         ap.error("--workers and --max-images must be >= 1")
+    if args.detections is not None and args.oracle_masks:
+        ap.error("--detections and --oracle-masks are two sources of masks: give one")
+    detections = None
+    if args.detections is not None:
+        from dltpose.bop.detections import load_detections
+        detections = args.detections.resolve()
+        load_detections(detections)                  # checked before anything runs
     root = bop_root(args.bop_path)
     root = root.resolve() if root is not None else None
     targets = check_bop_root(root, args.dataset, args.split, args.targets.resolve() if args.targets else None)
     run = args.run.resolve()
     if not run.is_dir():
         raise DatasetNotFoundError(f"run folder {run} not found")
-    check_run(run, args.dataset, args.oracle_masks)
+    check_run(run, args.dataset, args.oracle_masks or detections is not None)
     out = check_output_dir(args.out or run / "bop_eval" / f"{args.dataset}-{args.split}")
     cfg = {"run": str(run), "bop_path": str(root), "dataset": args.dataset, "split": args.split,
            "targets": str(targets) if targets else None, "oracle_masks": args.oracle_masks,
+           "detections": str(detections) if detections else None,
            "max_images": args.max_images, "points": not args.no_points, "overlays": not args.no_overlays,
            "device": args.device, "workers": args.workers}
     lock = lock_run_dir(out)

@@ -219,16 +219,22 @@ def detector_checkpoint(folder: Path, shown_as: str) -> str:
 
 def infer_plan(run: str, data: str, dataset: str, split: str, device: str, *, detector: str | None,
                score_thresh: float | None = None, targets: str | None = None, max_images: int | None = None,
-               points: bool = False, overlays: bool = False, seed: int | None = None) -> Plan:
+               points: bool = False, overlays: bool = False, seed: int | None = None, detections: str | None = None,
+               csv_split: str | None = None) -> Plan:
     """``dltpose.infer`` with and without ICP on ``data/dataset/split`` into ``results/`` (paths
-    relative to the stage's run folder); ``detector`` None means oracle masks. Shared by the
+    relative to the stage's run folder), the CSVs named with ``csv_split`` (default ``split``);
+    ``detections`` a BOP detections file, else ``detector`` (None: oracle masks). Shared by the
     pipeline and :mod:`pipelines.evaluate_bop`."""
-    csv = str(runs.results_dir(".") / results_csv(dataset, split=split))
+    csv_split = csv_split or split
+    csv = str(runs.results_dir(".") / results_csv(dataset, split=csv_split))
     args: list = ["--run", run, "--data", data, "--dataset", dataset, "--split", split, "--also-without-icp"]
     _optional(args, "--seed", seed)
     args += ["--device", device]
     _optional(args, "--targets", targets or None)
-    if detector is None:
+    if detections is not None:
+        args += ["--detections", detections]
+        _optional(args, "--score-thresh", score_thresh)
+    elif detector is None:
         args.append("--oracle-masks")
     else:
         args += ["--detector", detector]
@@ -240,15 +246,17 @@ def infer_plan(run: str, data: str, dataset: str, split: str, device: str, *, de
         args += ["--overlays", runs.OVERLAYS]
     args += ["--out", csv]
     return Plan([Step("dltpose.infer", tuple(str(a) for a in args))],
-                {"results": csv, "results_noicp": str(runs.results_dir(".") / results_csv(dataset, False, split))},
+                {"results": csv, "results_noicp": str(runs.results_dir(".") / results_csv(dataset, False, csv_split))},
                 [runs.RESULTS, runs.POINTS, runs.OVERLAYS])
 
 
-def evaluate_plan(dataset: str, bop_path: str, split: str, workers: int, targets: str | None = None) -> Plan:
+def evaluate_plan(dataset: str, bop_path: str, split: str, workers: int, targets: str | None = None,
+                  csv_split: str | None = None) -> Plan:
     """``dltpose.eval`` of both CSVs of :func:`infer_plan` into ``eval/`` and ``eval_noicp/``."""
     steps = []
     for icp in (True, False):
-        args = ["--results", str(runs.results_dir(".") / results_csv(dataset, icp, split)), "--bop-path", bop_path,
+        args = ["--results", str(runs.results_dir(".") / results_csv(dataset, icp, csv_split or split)),
+                "--bop-path", bop_path,
                 "--dataset", dataset, "--split", split, "--workers", str(workers), "--out", str(runs.eval_dir(".", icp))]
         _optional(args, "--targets", targets or None)
         steps.append(Step("dltpose.eval", tuple(args)))

@@ -208,3 +208,75 @@ def official_train_pbr(dataset_dir: Path, dst: Path, split: str = "train_pbr", r
         for f, d in new.items():
             (out / f).write_text(json.dumps(d))
     return dst
+
+
+#: The official test-set layouts the fixtures imitate: dataset folder name -> (split folder, camera
+#: files, image form, targets file, depth_scale per image (cycled), models_eval/).
+OFFICIAL_TEST_LAYOUTS = {
+    "tless": ("test_primesense", ("camera_primesense.json",), "rgb", "test_targets_bop19.json", (0.1,), True),
+    "itodd": ("test", ("camera.json",), "gray", "test_targets_bop24.json", (0.1,), False),
+    "ycbv": ("test", ("camera_uw.json", "camera_cmu.json"), "rgb", "test_targets_bop19.json", (0.1, 0.2), False),
+}
+
+
+def official_test_set(dataset_dir: Path, root: Path, name: str, split: str = "test") -> Path:
+    """Copy a generated split (``dataset_dir/split``) into the layout of an official BOP test set
+    named ``name`` (a key of :data:`OFFICIAL_TEST_LAYOUTS`) at ``root/name``, with the files real
+    releases have and generated data does not: the dataset's camera files instead of camera.json
+    (T-LESS's camera_primesense.json, YCB-V's camera_uw.json and camera_cmu.json), the split folder
+    it uses (test_primesense), its image form (ITODD: 8-bit gray/IMID.tif), per-image
+    depth_scale (the depth PNGs re-quantised), a targets file (BOP'19 form, or BOP'24's images
+    only) and, for T-LESS, models_eval/; no gt/, keypoints/, masks of other splits or markers.
+    Returns ``root/name``."""
+    import cv2
+
+    from dltpose.bop import layout
+    from dltpose.bop.images import read_depth, read_rgb, write_depth, write_rgb
+    from dltpose.bop.targets import Target, save_targets
+    from dltpose.eval.scoring import targets_from_gt
+    from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
+
+    out_split, cameras, image_form, targets_file, scales, models_eval = OFFICIAL_TEST_LAYOUTS[name]
+    dst = root / name
+    dst.mkdir(parents=True)
+    cam = json.loads((dataset_dir / "camera.json").read_text())
+    for c in cameras:
+        (dst / c).write_text(json.dumps({**cam, "depth_scale": scales[0]}))
+    shutil.copytree(dataset_dir / "models", dst / "models")
+    if models_eval:
+        shutil.copytree(dataset_dir / "models", dst / "models_eval")
+    gts, infos = {}, {}
+    n = 0
+    for sid in layout.scene_ids(dataset_dir / split):
+        src, out = layout.scene_dir(dataset_dir / split, sid), layout.scene_dir(dst / out_split, sid)
+        out.mkdir(parents=True)
+        for f in ("scene_gt.json", "scene_gt_info.json"):
+            shutil.copy2(src / f, out / f)
+        for sub in ("mask", "mask_visib"):
+            shutil.copytree(src / sub, out / sub)
+        cams = json.loads((src / "scene_camera.json").read_text())
+        for key in sorted(cams, key=int):
+            im = int(key)
+            scale = scales[n % len(scales)]
+            n += 1
+            old = cams[key]["depth_scale"]
+            write_depth(layout.depth_path(out, im), read_depth(layout.depth_path(src, im), old), scale)
+            cams[key]["depth_scale"] = scale
+            rgb = read_rgb(layout.rgb_path(src, im))
+            if image_form == "gray":
+                p = out / "gray" / f"{im:06d}.tif"
+                p.parent.mkdir(exist_ok=True)
+                assert cv2.imwrite(str(p), cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+            else:
+                write_rgb(layout.rgb_path(out, im), rgb)
+        (out / "scene_camera.json").write_text(json.dumps(cams))
+        gts[sid], infos[sid] = load_scene_gt(layout.scene_gt_path(out)), load_scene_gt_info(layout.scene_gt_info_path(out))
+    targets = targets_from_gt(gts, infos)
+    last = max((t.scene_id, t.im_id) for t in targets)
+    targets = [t for t in targets if (t.scene_id, t.im_id) != last]     # real targets leave images out too
+    if targets_file.endswith("bop24.json"):
+        images = sorted({(t.scene_id, t.im_id) for t in targets})
+        (dst / targets_file).write_text(json.dumps([{"im_id": i, "scene_id": s} for s, i in images]))
+    else:
+        save_targets(dst / targets_file, [Target(t.scene_id, t.im_id, t.obj_id, t.inst_count) for t in targets])
+    return dst

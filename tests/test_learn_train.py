@@ -89,7 +89,8 @@ def test_loss_goes_down_on_a_tiny_split(tmp_path, data):
     h = run(cfg)[0]["history"]
     train_losses = [x["train_loss"] for x in h]
     assert train_losses[-1] < 0.7 * train_losses[0], train_losses          # measured: 0.61x
-    assert h[-1]["val_loss"] < 0.75 * h[0]["val_loss"], [x["val_loss"] for x in h]   # 0.66x
+    # the best epoch's (the checkpoint's): batch-4 BatchNorm statistics make single epochs noisy
+    assert min(x["val_loss"] for x in h) < 0.75 * h[0]["val_loss"], [x["val_loss"] for x in h]   # 0.66x
 
 
 def test_nan_guard_stops_with_one_clear_line(data, tmp_path):

@@ -61,7 +61,7 @@ from dltpose.bop.images import read_depth, read_rgb
 from dltpose.bop.models_info import load_models_info
 from dltpose.bop.results import PoseEstimate, results_filename, save_results
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
-from dltpose.bop.targets import Target, load_targets, save_targets
+from dltpose.bop.targets import Target, default_targets, read_targets, save_targets
 from dltpose.cli import note
 from dltpose.detector.oracle import oracle_detections
 from dltpose.errors import DatasetNotFoundError, DltposeError
@@ -331,13 +331,13 @@ class Predictor:
 
 
 def _eval_targets(dataset_dir: Path, split: str, images: list, gts: dict, gt_infos: dict, obj_ids) -> list[Target]:
-    """The targets of the processed images and served objects: the split's targets file's (the
-    test split's test_targets_bop19.json), else every object with an instance of visib_fract >= 0.1."""
+    """The targets of the processed images and served objects: the test split's BOP'19 targets
+    file's (:func:`dltpose.bop.targets.default_targets`), else every object with an instance of
+    visib_fract >= 0.1."""
     keep = set(images)
-    path = dataset_dir / "test_targets_bop19.json"
-    if split == "test" and path.is_file():
-        ts = load_targets(path)
-    else:
+    path = default_targets(dataset_dir, split)
+    ts = read_targets(path)[0] if path is not None else None
+    if ts is None:
         ts = targets_from_gt({s: {i: v for i, v in g.items() if (s, i) in keep} for s, g in gts.items()},
                              gt_infos)
     return [t for t in ts if (t.scene_id, t.im_id) in keep and t.obj_id in obj_ids]

@@ -2,12 +2,12 @@
 
 ::
 
-    ROOT/DATASET/camera.json
+    ROOT/DATASET/camera.json (or camera_TYPE.json: T-LESS, HB, YCB-V; see dataset_camera_path)
     ROOT/DATASET/models/obj_OBJID.ply, models_info.json       (OBJID six digits, mm)
     ROOT/DATASET/SPLIT/SCENEID/scene_camera.json, scene_gt.json, scene_gt_info.json
     ROOT/DATASET/SPLIT/SCENEID/rgb/IMID.png (or rgb/IMID.jpg, gray/IMID.tif), depth/IMID.png
     ROOT/DATASET/SPLIT/SCENEID/mask/IMID_GTID.png, mask_visib/IMID_GTID.png
-    ROOT/DATASET/test_targets_bop19.json
+    ROOT/DATASET/test_targets_bop19.json (or test_targets_bop24.json: dltpose.bop.targets)
 
 and the project's additions beside BOP's files: ``SPLIT/SCENEID/gt/IMID.exr`` (exact per-pixel
 ground truth, :mod:`dltpose.bop.gt_exr`), ``SPLIT/SCENEID/scene_gt_coco.json`` and
@@ -121,6 +121,30 @@ def image_path(scene: str | Path, im_id: int) -> Path:
 def missing_image_message() -> str:
     """The words for a frame that has none of :data:`IMAGE_CANDIDATES`."""
     return "file not found (nor " + ", ".join(f"{f}/IMID{e}" for f, e in IMAGE_CANDIDATES[1:]) + ")"
+
+
+#: The camera type of a dataset's test split where the split name does not say it (BOP's own
+#: per-dataset settings: YCB-V's test images come from its "uw" camera).
+DEFAULT_CAMERA_TYPE = {"ycbv": "uw", "tless": "primesense", "hb": "primesense"}
+
+
+def dataset_camera_path(dataset_dir: str | Path, split: str | None = None) -> Path | None:
+    """A dataset's sensor file: ``camera.json``; else ``camera_TYPE.json`` with TYPE the split
+    name's suffix (``test_primesense`` -> primesense) or the dataset's default type
+    (:data:`DEFAULT_CAMERA_TYPE`); else the only ``camera_*.json``; else None."""
+    d = Path(dataset_dir)
+    if (d / "camera.json").is_file():
+        return d / "camera.json"
+    types = []
+    if split and "_" in split:
+        types.append(split.split("_", 1)[1])
+    if d.name in DEFAULT_CAMERA_TYPE:
+        types.append(DEFAULT_CAMERA_TYPE[d.name])
+    for t in types:
+        if (d / f"camera_{t}.json").is_file():
+            return d / f"camera_{t}.json"
+    found = sorted(d.glob("camera_*.json"))
+    return found[0] if len(found) == 1 else None
 
 
 def depth_path(scene: str | Path, im_id: int) -> Path:

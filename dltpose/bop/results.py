@@ -12,7 +12,7 @@ import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -86,6 +86,40 @@ def _check_times(estimates: list[PoseEstimate], path: Path, lines: dict[int, int
             raise BopFormatError(path, f"{where}, 'time'",
                                  f"scene {key[0]} image {key[1]} has time {e.time_s} here but {t0} on {prev}; "
                                  "BOP needs one time per image (the time of the whole image)")
+
+
+def submission_split(split: str) -> str:
+    """The split part of a BOP submission's file name: ``test`` for every test split folder
+    (``test``, ``test_primesense``, ...: BOP names the file by the task's split, not the sensor),
+    else the split itself."""
+    return "test" if split == "test" or split.startswith("test_") else split
+
+
+def check_submission(path: str | Path, estimates: Sequence[PoseEstimate], *,
+                     images: Iterable[tuple[int, int]] | None = None, obj_ids: Iterable[int] | None = None) -> None:
+    """Check estimates against BOP's submission rules before they are written to ``path``: the
+    name ``METHOD_DATASET-SPLIT.csv`` (METHOD without ``_``), proper rotations, finite
+    translations and scores, one time per image (>= 0, or -1 for "not measured" throughout), every
+    image among ``images`` (the targets' images, when given) and every object among ``obj_ids``
+    (when given). The first violation raises BopFormatError naming the estimate."""
+    path = Path(path)
+    parse_results_filename(path)
+    estimates = list(estimates)
+    _check_times(estimates, path, {})
+    keep = None if images is None else {(int(s), int(i)) for s, i in images}
+    known = None if obj_ids is None else {int(o) for o in obj_ids}
+    unmeasured = {e.time_s == -1 for e in estimates}
+    for i, e in enumerate(estimates):
+        where = f"estimate {i} (scene {e.scene_id} image {e.im_id} object {e.obj_id})"
+        check_rotation(np.asarray(e.R, dtype=np.float64), path, f"{where}, 'R'")
+        if not (np.all(np.isfinite(e.t_mm)) and np.shape(e.t_mm) == (3,) and math.isfinite(e.score)):
+            raise BopFormatError(path, where, "t must be 3 finite numbers (mm) and the score finite")
+        if e.time_s < 0 and (e.time_s != -1 or len(unmeasured) > 1):
+            raise BopFormatError(path, f"{where}, 'time'", f"{e.time_s}: a time is >= 0 s, or -1 for every estimate")
+        if keep is not None and (e.scene_id, e.im_id) not in keep:
+            raise BopFormatError(path, where, "the image is not among the test targets' images")
+        if known is not None and e.obj_id not in known:
+            raise BopFormatError(path, where, f"object {e.obj_id} is not in this dataset (known: {sorted(known)})")
 
 
 def load_results(path: str | Path, known_obj_ids: Iterable[int] | None = None) -> list[PoseEstimate]:

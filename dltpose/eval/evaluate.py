@@ -32,7 +32,7 @@ from dltpose.bop.models import load_model
 from dltpose.bop.models_info import ModelInfo, load_models_info
 from dltpose.bop.results import PoseEstimate, load_results
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
-from dltpose.bop.targets import Target, load_targets
+from dltpose.bop.targets import Target, default_targets, read_targets
 from dltpose.cli import note
 from dltpose.errors import BopFormatError, DatasetNotFoundError
 from dltpose.eval import errors as E
@@ -40,7 +40,6 @@ from dltpose.eval.depth_render import DepthRenderer
 from dltpose.eval.scoring import (MSPD_REF_WIDTH, MSPD_THS, MSSD_THS, EstimateErrors, gt_entries,
                                   score_all, select_estimates, targets_from_gt)
 
-TARGETS_FILE = "test_targets_bop19.json"
 TIMING_KEYS = ("load", "render", "vsd", "mssd", "mspd", "add", "adi")
 
 
@@ -233,9 +232,10 @@ def evaluate(results_path: str | Path, dataset_dir: str | Path, split: str = "te
              progress: bool = True, allow_missing: bool = False) -> Evaluation:
     """Score a BOP'19 results CSV against ``dataset_dir/split`` (see the module docstring).
 
-    Targets: ``targets_path``, else ``dataset_dir/test_targets_bop19.json`` for a split named
-    ``test`` that has one, else every object with an instance of visib_fract >= 0.1 in each
-    image (:func:`targets_from_gt`). ``delta_mm``: VSD's tolerance (default by dataset name:
+    Targets: ``targets_path``, else the dataset's own file for a test split
+    (:func:`dltpose.bop.targets.default_targets`: ``test_targets_bop19.json``, else
+    ``test_targets_bop24.json``), else every object with an instance of visib_fract >= 0.1 in each
+    image (:func:`targets_from_gt`; so too for the images a BOP'24 file lists). ``delta_mm``: VSD's tolerance (default by dataset name:
     15 mm, 5 for ITODD).
 
     An empty results file (the header alone) is an error, and so are estimates that name a scene,
@@ -256,12 +256,13 @@ def evaluate(results_path: str | Path, dataset_dir: str | Path, split: str = "te
         raise BopFormatError(results_path, None, "no estimates: the file holds the header line only")
     estimates = check_estimates_exist(estimates, results_path, split_dir, set(infos), allow_missing)
 
-    if targets_path is None and split == "test" and (dataset_dir / TARGETS_FILE).is_file():
-        targets_path = dataset_dir / TARGETS_FILE
+    if targets_path is None:
+        targets_path = default_targets(dataset_dir, split)
     scene_ids = layout.complete_scene_ids(split_dir)
+    targets, target_images = None, None
     if targets_path is not None:
-        targets = load_targets(targets_path)
-        scene_ids = sorted({t.scene_id for t in targets})
+        targets, target_images = read_targets(targets_path)
+        scene_ids = sorted({s for s, _ in target_images})
     gt, gt_info, cams = {}, {}, {}
     for sid in scene_ids:
         sdir = layout.scene_dir(split_dir, sid)
@@ -270,8 +271,10 @@ def evaluate(results_path: str | Path, dataset_dir: str | Path, split: str = "te
         gt[sid] = load_scene_gt(layout.scene_gt_path(sdir))
         gt_info[sid] = load_scene_gt_info(layout.scene_gt_info_path(sdir))
         cams[sid] = load_scene_camera(layout.scene_camera_path(sdir))
-    if targets_path is None:
-        targets = targets_from_gt(gt, gt_info)
+    if targets is None:                 # no file, or a BOP'24 one: every annotated object of the images
+        keep = None if target_images is None else set(target_images)
+        targets = targets_from_gt({s: {i: v for i, v in g.items() if keep is None or (s, i) in keep}
+                                   for s, g in gt.items()}, gt_info)
     _check_targets(targets, infos, targets_path)
     gts = gt_entries(gt, gt_info, targets)
     kept = select_estimates(estimates, targets)
@@ -317,7 +320,7 @@ def evaluate(results_path: str | Path, dataset_dir: str | Path, split: str = "te
     finally:
         bar.close()
 
-    default_width = _default_width(dataset_dir, widths)
+    default_width = _default_width(dataset_dir, widths, split)
     for g in gts:
         widths.setdefault((g.scene_id, g.im_id), default_width)
     symmetric = {i for i, info in infos.items() if info.is_symmetric}
@@ -339,9 +342,9 @@ def _check_targets(targets: list[Target], infos: dict[int, ModelInfo], path) -> 
                                  f"object {t.obj_id} has no model / models_info entry")
 
 
-def _default_width(dataset_dir: Path, widths: dict) -> int:
-    cam = dataset_dir / "camera.json"
-    if cam.is_file():
+def _default_width(dataset_dir: Path, widths: dict, split: str | None = None) -> int:
+    cam = layout.dataset_camera_path(dataset_dir, split)
+    if cam is not None:
         return int(load_camera(cam).width)
     if widths:
         return int(next(iter(widths.values())))

@@ -49,9 +49,10 @@ from dltpose.bop.camera import load_scene_camera
 from dltpose.bop.detections import load_detections
 from dltpose.bop.images import read_depth, read_rgb, write_rgb
 from dltpose.bop.models_info import load_models_info
-from dltpose.bop.results import PoseEstimate, parse_results_filename, results_filename, save_results
+from dltpose.bop.results import (PoseEstimate, check_submission, parse_results_filename, results_filename,
+                                 save_results)
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
-from dltpose.bop.targets import Target, load_targets
+from dltpose.bop.targets import default_targets, read_targets
 from dltpose.cli import add_device_argument, check_output_file, choose_device, note
 from dltpose.detector.oracle import external_image_detections, oracle_detections
 from dltpose.detector.predict import Detector
@@ -62,13 +63,12 @@ from dltpose.infer.outputs import draw_overlay, save_points
 
 
 def image_list(split_dir: Path, targets_path: Path | None, dataset_dir: Path, split: str) -> list[tuple[int, int]]:
-    """(scene_id, im_id) to process: those of the targets file (given, or the dataset's
-    test_targets_bop19.json for split "test"), else every image of the split."""
-    if targets_path is None and split == "test" and (dataset_dir / "test_targets_bop19.json").is_file():
-        targets_path = dataset_dir / "test_targets_bop19.json"
+    """(scene_id, im_id) to process: those of the targets file (given, or the dataset's own for a
+    test split, :func:`dltpose.bop.targets.default_targets`), else every image of the split."""
+    if targets_path is None:
+        targets_path = default_targets(dataset_dir, split)
     if targets_path is not None:
-        ts: list[Target] = load_targets(targets_path)
-        return sorted({(t.scene_id, t.im_id) for t in ts})
+        return read_targets(targets_path)[1]
     out = []
     for sid in layout.complete_scene_ids(split_dir):
         cams = load_scene_camera(layout.scene_camera_path(layout.scene_dir(split_dir, sid)))
@@ -83,7 +83,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--data", type=Path, required=True, help="BOP root or the folder given to datagen.render --out")
     ap.add_argument("--dataset", default="icbin")
     ap.add_argument("--split", default="test")
-    ap.add_argument("--targets", type=Path, help="test_targets_bop19.json-style file naming the images")
+    ap.add_argument("--targets", type=Path, help="test_targets_bop19.json or _bop24.json-style file naming the images")
     ap.add_argument("--oracle-masks", action="store_true", help="use the ground-truth visible masks instead of the detector")
     ap.add_argument("--detections", type=Path, metavar="FILE",
                     help="2D detections in the BOP challenge's JSON format (e.g. BOP's default detections) instead of "
@@ -139,7 +139,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise DatasetNotFoundError(f"{det_path}: no detector checkpoint; train one with python -m dltpose.detector.train "
                                        f"--out {args.run / 'detector'}, or pass --oracle-masks")
         detector = Detector.load(det_path, device=str(device))
-    images = image_list(split_dir, args.targets, dataset_dir, args.split)
+    targets_path = args.targets if args.targets is not None else default_targets(dataset_dir, args.split)
+    images = image_list(split_dir, targets_path, dataset_dir, args.split)
     if args.max_images is not None:
         images = images[:args.max_images]
     ests, ests0 = [], []
@@ -191,10 +192,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                 drawn += [(shown[g.obj_id].pts[::20], g.R, g.t_mm, (255, 0, 0)) for g in gt[im] if g.obj_id in shown]
             drawn += [(shown[p.obj_id].pts[::20], p.R, p.t_mm, (0, 0, 255)) for p in poses if p.obj_id in shown]
             write_rgb(args.overlays / f"{sid:06d}_{im:06d}.png", draw_overlay(rgb, cam.K, drawn))
+    rules = {"images": images if targets_path is not None else None, "obj_ids": set(infos) or None}
+    check_submission(args.out, ests, **rules)
     save_results(args.out, ests)
     if args.also_without_icp:
         _, ds_name, split_name = parse_results_filename(args.out)
         p0 = args.out.parent / results_filename(f"{method}-noicp", ds_name, split_name)
+        check_submission(p0, ests0, **rules)
         save_results(p0, ests0)
         note(f"wrote {p0} (poses before ICP)")
     if skipped_objects:
