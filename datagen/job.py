@@ -58,7 +58,7 @@ def scaled_camera(cam: CameraIntrinsics, s: float) -> CameraIntrinsics:
 
 def prepare_dataset_dir(source: DatasetSource, out: Path, camera: CameraIntrinsics, user_keypoints: Path | None,
                         seed: int) -> dict[int, np.ndarray]:
-    """Write camera.json, models/ and keypoints/ beside the splits of ``out`` (``OUT/DATASET``);
+    """Write camera.json, models/, models_eval/ and keypoints/ beside the splits of ``out`` (``OUT/DATASET``);
     return the keypoints (N_k, 3) mm by object id. The keypoints are copied from the folder
     ``user_keypoints`` (``obj_OBJID.json`` files) when given, else kept from a resumed run, else
     computed (seeded by ``seed``)."""
@@ -72,7 +72,37 @@ def prepare_dataset_dir(source: DatasetSource, out: Path, camera: CameraIntrinsi
             shutil.copyfile(source.model_path(obj_id), tmp)
             tmp.replace(dst)
     save_models_info(models_info_path(models), {i: source.models_info[i] for i in source.obj_ids})
+    copy_models_eval(source, out)
     return prepare_keypoints(out, {i: source.model_path(i) for i in source.obj_ids}, user_keypoints, seed)
+
+
+def copy_models_eval(source: DatasetSource, out: Path) -> None:
+    """``OUT/DATASET/models_eval/``: the evaluation models beside the source's models (BOP's, or
+    the shipped ones of the built-in models), made there first when the source has none
+    (:func:`dltpose.datasets.models_eval.ensure_models_eval`: a cache beside the models), or only
+    in ``out`` when the source folder cannot be written."""
+    from dltpose.cli import note
+    from dltpose.datasets.models_eval import ensure_models_eval, models_eval_dir
+
+    src = models_eval_dir(source.models_dir.parent)
+    dst = models_eval_dir(out)
+    missing = [i for i in source.obj_ids if not model_path(src, i).is_file()]
+    if missing:
+        try:
+            made = ensure_models_eval(source.models_dir, src, missing)
+            note(f"made the evaluation models (models_eval/, uniformly remeshed) of objects {made} in {src}")
+        except OSError as exc:
+            note(f"cannot write {src} ({exc.strerror}): making the evaluation models in {dst} only")
+            ensure_models_eval(source.models_dir, dst, source.obj_ids)
+            return
+    for obj_id in source.obj_ids:
+        d = model_path(dst, obj_id)
+        if not d.is_file():
+            d.parent.mkdir(parents=True, exist_ok=True)
+            tmp = d.with_suffix(".ply.tmp")
+            shutil.copyfile(model_path(src, obj_id), tmp)
+            tmp.replace(d)
+    save_models_info(models_info_path(dst), {i: source.models_info[i] for i in source.obj_ids})
 
 
 def prepare_keypoints(dataset_dir: Path, model_paths: dict[int, Path], user_keypoints: Path | None,

@@ -43,7 +43,9 @@ def test_evaluate_bop_on_an_official_layout_scores_as_dltpose_eval(name, tiny_sp
     per_object, _ = read_targets(d / targets_file)
     if per_object is not None:                                      # BOP'19: its instance counts
         assert got["n_targets"] == sum(t.inst_count for t in per_object)
-    assert got["meta"]["models"].endswith("models_eval" if models_eval else "models")
+    # a release's models_eval/ is used; a dataset without one gets it made beside its models
+    assert got["meta"]["models"] == str(d / "models_eval") and (d / "models_eval" / "obj_000001.ply").is_file()
+    assert models_eval or "made " in r.stdout + r.stderr
     report = (out / "report.md").read_text(encoding="utf-8")
     paper = {"tless": "0.839 / 0.778", "itodd": "0.722 / 0.626", "ycbv": "0.909 / 0.781"}[name]
     assert f"| AR in the paper (with / without ICP) | {paper} |" in report

@@ -209,6 +209,22 @@ def test_compressed_segmentations_ignored_annotations_and_empty_images(split_roo
         CocoDetectionDataset(ddir, "test")
 
 
+def test_an_official_split_without_coco_files_is_read_from_its_masks(split_root, tmp_path):
+    """BOP's train_pbr form (JPEG images) without scene_gt_coco.json: the same samples as the COCO
+    files give, the masks read from mask_visib."""
+    from conftest import official_train_pbr
+    reference = CocoDetectionDataset(split_root / "icbin", "train_pbr")
+    d = official_train_pbr(split_root / "icbin", tmp_path / "bop" / "icbin")
+    assert not list(d.rglob("scene_gt_coco.json")) and list(d.rglob("rgb/*.jpg"))
+    ds = CocoDetectionDataset(d, "train_pbr")
+    assert ds.keys() == reference.keys() and ds.obj_ids == reference.obj_ids
+    for k in range(len(ds)):
+        (img, t), (img_ref, r) = ds[k], reference[k]
+        assert torch.equal(t["masks"], r["masks"]) and torch.equal(t["boxes"], r["boxes"])
+        assert torch.equal(t["labels"], r["labels"]) and torch.equal(t["gt_ids"], r["gt_ids"])
+        assert img.shape == img_ref.shape and (img - img_ref).abs().mean() < 0.02      # JPEG against PNG
+
+
 def test_flip_augmentation_flips_masks_and_boxes_together(split_root):
     plain = CocoDetectionDataset(split_root / "icbin", "train_pbr")
     aug = CocoDetectionDataset(split_root / "icbin", "train_pbr", augment=True, seed=5)

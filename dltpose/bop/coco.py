@@ -53,7 +53,8 @@ def counts_from_string(text: str) -> list[int]:
                 raise ValueError("compressed RLE string ends inside a count")
             c = ord(text[p]) - 48
             if not 0 <= c < 64:
-                raise ValueError(f"compressed RLE string has the character {text[p]!r} (codes 48-111 only)")
+                raise ValueError(f"compressed RLE string holds the invalid character {text[p]!r} "
+                                 f"(codes 48-111 only)")
             x |= (c & 0x1F) << (5 * k)
             more = bool(c & 0x20)
             p += 1

@@ -219,7 +219,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=ICBIN_MODELS_DIR, help="output folder (default: %(default)s)")
     args = ap.parse_args(argv)
     out = write_icbin_models(args.out)
-    print(f"wrote the built-in IC-BIN models to {out}")
+    from dltpose.datasets.models_eval import ensure_models_eval, models_eval_dir
+    ev = models_eval_dir(out.parent)
+    for obj_id in (1, 2):                    # made again from the models just written
+        layout_path = ev / f"obj_{obj_id:06d}.ply"
+        if layout_path.is_file():
+            layout_path.unlink()
+    ensure_models_eval(out, ev)
+    print(f"wrote the built-in IC-BIN models to {out} and their evaluation models to {ev}")
     return 0
 
 

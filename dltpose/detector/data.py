@@ -1,5 +1,6 @@
-"""Training data for the detector: the generator's ``scene_gt_coco.json`` files as torchvision
-detection samples.
+"""Training data for the detector: the ``scene_gt_coco.json`` files (the generator's, or BOP's
+own) as torchvision detection samples; a scene without one is read from its ``mask_visib``
+masks, ``scene_gt.json`` and ``scene_gt_info.json`` instead.
 
 Layout read (BOP)::
 
@@ -43,9 +44,9 @@ import torch
 from tqdm import tqdm
 
 from dltpose.bop import layout
-from dltpose.bop.coco import rle_decode
+from dltpose.bop.coco import counts_from_string, rle_decode
 from dltpose.bop.fileio import load_json
-from dltpose.bop.images import read_rgb
+from dltpose.bop.images import read_mask, read_rgb
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
 from dltpose.errors import BopFormatError, DatasetNotFoundError
 
@@ -62,34 +63,6 @@ def class_labels(obj_ids: Sequence[int]) -> dict[int, int]:
 
 # ----------------------------------------------------------------------------------------------
 # RLE
-
-
-def counts_from_string(s: str) -> list[int]:
-    """Run lengths of a *compressed* COCO RLE ``counts`` string.
-
-    Each run length is written in groups of 5 bits, least significant first, as characters
-    ``48 + group`` with bit 0x20 set on every group but the last; bit 0x10 of the last group is
-    the sign. From the fourth run on, the value stored is the difference to the run two before."""
-    counts: list[int] = []
-    p = 0
-    while p < len(s):
-        x, shift, more = 0, 0, True
-        while more:
-            if p >= len(s):
-                raise ValueError("compressed RLE string ends inside a number")
-            c = ord(s[p]) - 48
-            if not 0 <= c < 64:
-                raise ValueError(f"compressed RLE string holds the invalid character {s[p]!r}")
-            x |= (c & 0x1F) << shift
-            more = bool(c & 0x20)
-            p += 1
-            shift += 5
-            if not more and c & 0x10:
-                x |= -1 << shift
-        if len(counts) > 2:
-            x += counts[-2]
-        counts.append(x)
-    return counts
 
 
 def check_segmentation(seg: Any, height: int, width: int, path: Path, where: str) -> None:
@@ -144,7 +117,7 @@ def mask_box_xyxy(mask: np.ndarray) -> np.ndarray:
 class _Ann:
     obj_id: int
     gt_id: int
-    segmentation: Any
+    segmentation: Any            # a COCO RLE, or the path of a mask_visib PNG
     where: str                   # "annotations[k]" for error messages
 
 
@@ -181,10 +154,45 @@ def _get(e: Any, key: str, path: Path, where: str) -> Any:
     return e[key]
 
 
+def _scene_items_from_masks(scene: Path, scene_id: int, obj_ids: set[int] | None, min_visib: float
+                            ) -> tuple[list[_Item], set[int]]:
+    """:func:`_scene_items` for a scene without ``scene_gt_coco.json``: one annotation per
+    instance with visible pixels from ``scene_gt.json`` and ``scene_gt_info.json``, its mask the
+    ``mask_visib/IMID_GTID.png`` file (read when the sample is), image size from the image's header."""
+    from dltpose.bop.integrity import check_image
+
+    info_path = layout.scene_gt_info_path(scene)
+    gt, info = load_scene_gt(layout.scene_gt_path(scene)), load_scene_gt_info(info_path)
+    items, categories = [], set()
+    for im_id in sorted(gt):
+        if im_id not in info or len(info[im_id]) != len(gt[im_id]):
+            raise BopFormatError(info_path, f"image {im_id}", f"does not list the {len(gt[im_id])} instances of "
+                                                              f"scene_gt.json")
+        categories |= {p.obj_id for p in gt[im_id]}
+        image = layout.image_path(scene, im_id)
+        anns = [_Ann(p.obj_id, g, layout.mask_path(scene, im_id, g, visib=True), f"mask_visib of GT {g}")
+                for g, (p, i) in enumerate(zip(gt[im_id], info[im_id]))
+                if i.px_count_visib > 0 and i.visib_fract >= min_visib and (obj_ids is None or p.obj_id in obj_ids)]
+        if not anns:
+            continue
+        if not image.is_file():
+            raise BopFormatError(image, None, layout.missing_image_message())
+        size = check_image(image)
+        if size is None:                 # a TIFF: its size from the pixels
+            h, w = read_rgb(image).shape[:2]
+        else:
+            w, h = size
+        items.append(_Item(scene_id, im_id, image, int(w), int(h), info_path, anns))
+    return items, categories
+
+
 def _scene_items(scene: Path, scene_id: int, obj_ids: set[int] | None, min_visib: float
                  ) -> tuple[list[_Item], set[int]]:
-    """The images of one scene with their kept annotations, and the scene's category ids."""
+    """The images of one scene with their kept annotations, and the scene's category ids (from
+    the masks when the scene has no ``scene_gt_coco.json``, :func:`_scene_items_from_masks`)."""
     coco_path = layout.scene_gt_coco_path(scene)
+    if not coco_path.is_file():
+        return _scene_items_from_masks(scene, scene_id, obj_ids, min_visib)
     coco = load_json(coco_path)
     if not isinstance(coco, dict):
         raise BopFormatError(coco_path, None, f"expected a COCO object {{...}}, got {type(coco).__name__}")
@@ -335,8 +343,12 @@ class CocoDetectionDataset(torch.utils.data.Dataset):
         if rgb.shape[:2] != (it.height, it.width):
             raise BopFormatError(it.coco_path, f"image {it.im_id}, 'width'/'height'",
                                  f"{it.width} x {it.height}, but {it.rgb} is {rgb.shape[1]} x {rgb.shape[0]}")
-        masks = np.stack([decode_segmentation(a.segmentation, it.height, it.width, it.coco_path, a.where)
+        masks = np.stack([read_mask(a.segmentation) if isinstance(a.segmentation, Path)
+                          else decode_segmentation(a.segmentation, it.height, it.width, it.coco_path, a.where)
                           for a in it.anns])
+        if masks.shape[1:] != (it.height, it.width):
+            raise BopFormatError(it.anns[0].segmentation, None, f"{masks.shape[2]} x {masks.shape[1]} px, but the "
+                                                                f"image {it.rgb} is {it.width} x {it.height}")
         for a, m in zip(it.anns, masks):
             if not m.any():
                 raise BopFormatError(it.coco_path, f"{a.where}, 'segmentation'", "empty mask")

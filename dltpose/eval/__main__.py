@@ -2,14 +2,17 @@
 ADD(-S) and the YCB-V AUCs.
 
     python -m dltpose.eval --results FILE.csv [--bop-path ROOT] [--dataset NAME] [--split test]
-        [--targets FILE] [--out DIR] [--workers K] [--json]
+        [--targets FILE] [--out DIR] [--workers K] [--json] [--allow-missing] [--no-models-eval]
 
 FILE.csv is a BOP'19 results file (``scene_id,im_id,obj_id,score,R,t,time``; checked as BOP's
 submission checker does). ROOT/NAME/SPLIT is a BOP-layout split: a real BOP test set unzipped
 into ROOT, or a folder written by ``python -m datagen.render --out ROOT``. NAME and SPLIT default
 to the ones in the file name METHOD_NAME-SPLIT.csv (else --dataset is required and SPLIT is
 ``test``); ROOT to $BOP_PATH. Targets come from --targets, else ROOT/NAME/test_targets_bop19.json
-for the test split, else every object instance with visib_fract >= 0.1.
+(or test_targets_bop24.json, whose images have every annotated object as a target) for a test
+split, else every object instance with visib_fract >= 0.1. The pose errors use ROOT/NAME/models_eval
+(BOP's uniformly resampled models); a dataset without it gets one made beside its models, once
+(``--no-models-eval``: score on the rendering models, said in one line).
 
 Writes DIR/scores.json (default: FILE's folder / FILE's stem + "_eval") and prints a table.
 """
@@ -41,6 +44,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--allow-missing", action="store_true",
                     help="drop estimates naming scenes, images or objects the split does not have, with a warning "
                          "that counts them (default: an error)")
+    ap.add_argument("--no-models-eval", action="store_true",
+                    help="for a dataset without models_eval/, score on the rendering models instead of making "
+                         "uniformly remeshed evaluation models beside them (BOP scores on those)")
     args = ap.parse_args(argv)
     if args.workers < 1:
         ap.error("--workers must be >= 1")
@@ -69,7 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from dltpose.eval.scoring import format_table
 
     ev = evaluate(args.results, dataset_dir, split, targets_path=args.targets, workers=args.workers,
-                  allow_missing=args.allow_missing)
+                  allow_missing=args.allow_missing, make_models_eval=not args.no_models_eval)
     doc = {"meta": ev.meta, **ev.scores, "timings_s": ev.timings_s}
     save_json(out / "scores.json", doc)
     if args.json:

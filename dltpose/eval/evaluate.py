@@ -73,10 +73,30 @@ class Evaluation:
     timings_s: dict = field(default_factory=dict)
 
 
-def models_folder(dataset_dir: Path) -> Path:
-    """``models_eval`` when the dataset has it (BOP's evaluation meshes), else ``models``."""
-    d = dataset_dir / "models_eval"
-    return d if layout.models_info_path(d).is_file() or any(d.glob("obj_*.ply")) else dataset_dir / "models"
+def models_folder(dataset_dir: Path, make: bool = True) -> Path:
+    """The models the pose errors use: ``models_eval`` (BOP's evaluation meshes, uniformly
+    resampled) when the dataset has one for every model; else, with ``make``, it is made there
+    first (:mod:`dltpose.datasets.models_eval`, once: a cache beside the models), else (declined, or
+    the folder cannot be written) ``models``, said in one line."""
+    from dltpose.datasets.models_eval import ensure_models_eval, models_eval_dir
+    models, ev = dataset_dir / "models", models_eval_dir(dataset_dir)
+    ids = layout.model_ids(models)
+    if ids and all(layout.model_path(ev, i).is_file() for i in ids):
+        return ev
+    if not ids:                        # no rendering models: BOP's evaluation models alone, if any
+        return ev if any(ev.glob("obj_*.ply")) else models
+    if not make:
+        note(f"{dataset_dir.name} has no models_eval/: scoring on the rendering models {models} "
+             f"(BOP scores on uniformly resampled ones; make them with python -m dltpose.datasets.models_eval "
+             f"--models {models})")
+        return models
+    try:
+        made = ensure_models_eval(models, ev)
+    except OSError as exc:
+        note(f"cannot write {ev} ({exc.strerror}): scoring on the rendering models {models}")
+        return models
+    note(f"made {ev} (the evaluation models of objects {made}, uniformly remeshed; reused from now on)")
+    return ev
 
 
 def load_object_models(models_dir: Path, infos: dict[int, ModelInfo], obj_ids: Iterable[int]) -> dict[int, ObjectModel]:
@@ -229,7 +249,7 @@ def _ranges(ids: list[int]) -> str:
 
 def evaluate(results_path: str | Path, dataset_dir: str | Path, split: str = "test", *,
              targets_path: str | Path | None = None, workers: int = 1, delta_mm: float | None = None,
-             progress: bool = True, allow_missing: bool = False) -> Evaluation:
+             progress: bool = True, allow_missing: bool = False, make_models_eval: bool = True) -> Evaluation:
     """Score a BOP'19 results CSV against ``dataset_dir/split`` (see the module docstring).
 
     Targets: ``targets_path``, else the dataset's own file for a test split
@@ -238,7 +258,8 @@ def evaluate(results_path: str | Path, dataset_dir: str | Path, split: str = "te
     image (:func:`targets_from_gt`; so too for the images a BOP'24 file lists). ``delta_mm``: VSD's tolerance (default by dataset name:
     15 mm, 5 for ITODD).
 
-    An empty results file (the header alone) is an error, and so are estimates that name a scene,
+    Models: :func:`models_folder` (``models_eval/``, made once when missing unless
+    ``make_models_eval`` is False). An empty results file (the header alone) is an error, and so are estimates that name a scene,
     image or object the split does not have (:func:`check_estimates_exist`); with
     ``allow_missing`` those are dropped with one warning that counts them."""
     from tqdm import tqdm
@@ -249,7 +270,7 @@ def evaluate(results_path: str | Path, dataset_dir: str | Path, split: str = "te
     if not split_dir.is_dir():
         raise DatasetNotFoundError(f"{split_dir} not found: expected the split {split!r} of {dataset_dir.name} "
                                    f"in the BOP layout (DATASET/SPLIT/SCENE_ID/...)")
-    models_dir = models_folder(dataset_dir)
+    models_dir = models_folder(dataset_dir, make_models_eval)
     infos = load_models_info(layout.models_info_path(models_dir))
     estimates = load_results(results_path, known_obj_ids=None if allow_missing else infos.keys())
     if not estimates:

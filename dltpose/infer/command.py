@@ -27,8 +27,9 @@ image is added, as BOP asks). ``--score-thresh`` applies to the detector and to 
 ``--also-without-icp`` writes a second CSV, ``METHOD-noicp_DATASET-SPLIT.csv`` beside ``--out``,
 from the same network outputs (the RANSAC poses), for the paper's with/without ICP comparison.
 ``--points DIR`` saves, per instance, the predicted and (when ground truth exists) true object-
-frame points (``.npz``, mm) for ``dltpose.analysis``; ``--overlays DIR`` draws the model points
-projected with the estimated pose (blue) and the ground truth (red) on each image.
+frame points (``.npz``, mm) for ``dltpose.analysis``; ``--overlays DIR`` draws, on each image at full
+resolution, the outline of the model's rendered silhouette at the estimated pose (magenta, with
+its object id) and at the ground truth (green), with a legend.
 
 This module is the command line; the work is in :mod:`dltpose.infer.estimate` (per instance),
 :mod:`dltpose.infer.models` (what is loaded once) and :mod:`dltpose.infer.outputs`.
@@ -59,7 +60,7 @@ from dltpose.detector.predict import Detector
 from dltpose.errors import DatasetNotFoundError, DltposeError
 from dltpose.infer.estimate import STAGES, estimate_image
 from dltpose.infer.models import load_pose_models, load_surfaces, oracle_radial_models
-from dltpose.infer.outputs import draw_overlay, save_points
+from dltpose.infer.outputs import EST_COLOUR, GT_COLOUR, draw_overlay, save_points
 
 
 def image_list(split_dir: Path, targets_path: Path | None, dataset_dir: Path, split: str) -> list[tuple[int, int]]:
@@ -129,7 +130,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if layout.models_info_path(models_dir).is_file():
         infos = load_models_info(layout.models_info_path(models_dir))
     surfaces = load_surfaces(models_dir, sorted(models), seed=args.seed, infos=infos) if not args.no_icp else {}
-    shown = load_surfaces(models_dir, sorted(models), seed=args.seed, infos=infos) if args.overlays and args.no_icp else surfaces
+    outline = {}                 # object id -> the renderer of its model, for the overlays' outlines
+    if args.overlays is not None:
+        from dltpose.bop.models import load_model
+        from dltpose.eval.depth_render import DepthRenderer
+        for obj_id in sorted(models):
+            m = load_model(layout.model_path(models_dir, obj_id))
+            outline[obj_id] = DepthRenderer(m.vertices, m.faces)
     detector = external = None
     if args.detections is not None:
         external = load_detections(args.detections)
@@ -189,8 +196,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.overlays is not None:
             drawn = []
             if gt is not None:
-                drawn += [(shown[g.obj_id].pts[::20], g.R, g.t_mm, (255, 0, 0)) for g in gt[im] if g.obj_id in shown]
-            drawn += [(shown[p.obj_id].pts[::20], p.R, p.t_mm, (0, 0, 255)) for p in poses if p.obj_id in shown]
+                drawn += [(outline[g.obj_id], g.R, g.t_mm, GT_COLOUR, "") for g in gt[im] if g.obj_id in outline]
+            drawn += [(outline[p.obj_id], p.R, p.t_mm, EST_COLOUR, f"obj {p.obj_id}") for p in poses
+                      if p.obj_id in outline]
             write_rgb(args.overlays / f"{sid:06d}_{im:06d}.png", draw_overlay(rgb, cam.K, drawn))
     rules = {"images": images if targets_path is not None else None, "obj_ids": set(infos) or None}
     check_submission(args.out, ests, **rules)

@@ -1,4 +1,4 @@
-"""What inference writes besides the CSV: pose overlays and per-instance surface points."""
+"""What inference writes besides the CSV: pose overlays (model outlines) and per-instance surface points."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -10,16 +10,38 @@ from dltpose.geometry.canonical_pose import target_pose
 from dltpose.infer.estimate import InstancePose
 
 
-def draw_overlay(rgb: np.ndarray, K: np.ndarray, poses: list[tuple[np.ndarray, np.ndarray, np.ndarray, tuple]]) -> np.ndarray:
-    """RGB copy with each (pts (N, 3) mm, R, t, colour) projected as dots."""
-    img = rgb.copy()
+GT_COLOUR = (0, 220, 0)          # RGB: the true pose's outline
+EST_COLOUR = (255, 0, 255)       # RGB: the estimate's outline
+
+
+def draw_overlay(rgb: np.ndarray, K: np.ndarray, outlines: list[tuple], legend: bool = True) -> np.ndarray:
+    """RGB copy of the image (H, W, 3) uint8 at full resolution with each model drawn as the
+    outline of its rendered silhouette: ``outlines`` holds (renderer, R (3, 3), t_mm (3,), RGB
+    colour, label), ``renderer`` a :class:`dltpose.eval.depth_render.DepthRenderer` of the model
+    (mm, model frame), the pose model -> camera with intrinsics K (3, 3) px. Each outline is 2 px
+    wide (the silhouette's boundary, as BOP's visualisation draws them) with its label beside its
+    top-left; ``legend`` adds the key (true pose, estimate) in the top-left corner."""
+    import cv2
+
+    img = np.ascontiguousarray(rgb.copy())
     H, W = img.shape[:2]
-    for pts, R, t, colour in poses:
-        c = pts @ np.asarray(R).T + np.asarray(t).reshape(1, 3)
-        c = c[c[:, 2] > 1]
-        uv = np.rint(c[:, :2] / c[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]).astype(int)
-        ok = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
-        img[uv[ok, 1], uv[ok, 0]] = colour
+    for renderer, R, t, colour, label in outlines:
+        mask = (renderer.render(R, t, K, W, H) > 0).astype(np.uint8)
+        if not mask.any():
+            continue
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        cv2.drawContours(img, contours, -1, tuple(int(c) for c in colour), 2)
+        if label:
+            ys, xs = np.nonzero(mask)
+            org = (int(max(xs.min(), 0)), int(max(ys.min() - 4, 10)))
+            cv2.putText(img, str(label), org, cv2.FONT_HERSHEY_SIMPLEX, 0.4, tuple(int(c) for c in colour), 1,
+                        cv2.LINE_AA)
+    if legend:
+        for k, (text, colour) in enumerate((("true pose", GT_COLOUR), ("estimate", EST_COLOUR))):
+            y = 16 + 18 * k
+            cv2.rectangle(img, (4, y - 12), (110, y + 5), (0, 0, 0), -1)
+            cv2.line(img, (8, y - 4), (26, y - 4), colour, 2)
+            cv2.putText(img, text, (32, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
     return img
 
 
