@@ -31,11 +31,12 @@ LAYERS = [
 ]
 
 COMMANDS = [
-    "datagen.render", "datagen.regt", "datagen.preview",
+    "datagen.render", "datagen.regt", "datagen.preview", "datagen.annotate", "dltpose.datasets.models_eval",
     "pipelines.train_from_synthetic", "pipelines.evaluate_bop", "pipelines.report", "pipelines.demo",
     "dltpose.train", "dltpose.infer", "dltpose.eval", "dltpose.detector.train", "dltpose.models_info",
     "dltpose.keypoints", "dltpose.dataset_info", "dltpose.builtin_models", "dltpose.analysis",
     "bench.dlt", "bench.pose", "bench.render", "bench.eval", "bench.train", "bench.infer", "bench.pipeline",
+    "bench.annotate",
 ]
 
 
