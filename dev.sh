@@ -2,7 +2,7 @@
 # One entry point for users and CI: sets up (or reuses) the virtual environment in .venv/ and runs
 # a command in it.
 #
-#   ./dev.sh test [PYTEST ARGS]   run the test suite
+#   ./dev.sh test [PYTEST ARGS]   run the test suite (two worker processes, a test file each: -n N for N)
 #   ./dev.sh demo [ARGS]          the main job: generate, train, evaluate, report (tiny preset, IC-BIN)
 #   ./dev.sh quick [ARGS]         a one-minute check: dataset, a small render and a preview picture
 #   ./dev.sh setup                only create/update .venv
@@ -105,7 +105,7 @@ cmd="${1:-}"
 [ $# -gt 0 ] && shift
 case "$cmd" in
   setup) setup ;;
-  test) setup; exec "$VENV/bin/python" -m pytest -q "$@" ;;
+  test) setup; exec "$VENV/bin/python" -m pytest -q -n 2 --dist loadfile "$@" ;;
   demo) setup; exec "$VENV/bin/python" -m pipelines.train_from_synthetic --preset tiny "$@" ;;
   quick) setup; exec "$VENV/bin/python" -m pipelines.demo "$@" ;;
   python) setup; exec "$VENV/bin/python" "$@" ;;
