@@ -64,12 +64,17 @@ def _closed_port() -> int:
         return s.getsockname()[1]
 
 
+CLOSED_PORT = "127.0.0.1:CLOSED"     # replaced by a port that nothing listens on, when the test runs
+
+
 @pytest.mark.parametrize("address, message", [
-    (f"127.0.0.1:{_closed_port()}", "cannot reach a Ray cluster at 127.0.0.1:"),
+    (CLOSED_PORT, "cannot reach a Ray cluster at 127.0.0.1:"),
     ("nohost", "--ray-address must be 'local', 'auto', HOST:PORT"),
     ("10.0.0.1:99999", "port 99999 is not within 1-65535"),
 ])
 def test_bad_address_is_one_error_line(tmp_path, address, message):
+    if address == CLOSED_PORT:          # (not in the parameter list: test ids must be the same in every worker)
+        address = f"127.0.0.1:{_closed_port()}"
     r = run_module("datagen.render", *ARGS, "--out", str(tmp_path / "o"), "--ray-address", address,
                    env={"RAY_ADDRESS": ""})
     assert r.returncode == 2, r.stderr[-2000:]
