@@ -280,3 +280,24 @@ def official_test_set(dataset_dir: Path, root: Path, name: str, split: str = "te
     else:
         save_targets(dst / targets_file, [Target(t.scene_id, t.im_id, t.obj_id, t.inst_count) for t in targets])
     return dst
+
+
+# The order the test files are handed to the workers (``./dev.sh test`` runs two, a file each at a
+# time): the longest first, so that the short ones fill the end instead of one long file running
+# alone; then the rest alphabetically; last the files that run Blender in-process (Cycles, rigid
+# bodies), because a torch convolution in a process after a Cycles render crashes it, so no file
+# that runs torch may follow them in a worker.
+FIRST_FILES = ("test_learn_train.py", "test_pipeline.py", "test_datagen_render.py", "test_annotate.py",
+               "test_bop_layouts.py", "test_symmetric_targets.py", "test_render_ray.py", "test_detector.py")
+LAST_FILES = ("test_physics.py", "test_render_blender.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    def rank(item) -> tuple:
+        name = item.path.name
+        if name in FIRST_FILES:
+            return (0, FIRST_FILES.index(name))
+        if name in LAST_FILES:
+            return (2, LAST_FILES.index(name))
+        return (1, 0)
+    items.sort(key=rank)             # stable: files keep their tests' order, the rest stays alphabetical

@@ -75,10 +75,9 @@ def test_annotation_reproduces_the_generators_exrs_and_training_runs_on_it(tiny_
             n_exact += (err <= 1e-3).sum()
             worst = max(worst, float(err.max(initial=0)))
             assert np.all(g1.depth_mm[~vis & (g1.instance == 0)] >= 0)
-    # Both renders are float32 geometry passes from different matrices (model -> world -> camera
-    # against model -> camera): typical differences are 1e-4 mm, a few pixels reach 1e-2 mm.
-    assert n_vis > 1000 and n_exact / n_vis >= 0.999, (n_exact, n_vis)
-    assert worst < 0.02, worst
+    # The targets' depth is computed in float64 from the triangle each pixel sees, so the two
+    # renders (model -> world -> camera against model -> camera) agree to float32 rounding.
+    assert n_vis > 1000 and n_exact == n_vis, (n_exact, n_vis, worst)
 
     out = tmp_path / "run"
     r = run_module("dltpose.train", "--data", str(official.parent), "--dataset", "icbin", "--backbone", "resnet18",

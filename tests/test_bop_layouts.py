@@ -45,7 +45,7 @@ def test_evaluate_bop_on_an_official_layout_scores_as_dltpose_eval(name, tiny_sp
         assert got["n_targets"] == sum(t.inst_count for t in per_object)
     # a release's models_eval/ is used; a dataset without one gets it made beside its models
     assert got["meta"]["models"] == str(d / "models_eval") and (d / "models_eval" / "obj_000001.ply").is_file()
-    assert models_eval or "made " in r.stdout + r.stderr
+    assert models_eval or "made " in (out / "pipeline.log").read_text()      # the evaluation stage's note
     report = (out / "report.md").read_text(encoding="utf-8")
     paper = {"tless": "0.839 / 0.778", "itodd": "0.722 / 0.626", "ycbv": "0.909 / 0.781"}[name]
     assert f"| AR in the paper (with / without ICP) | {paper} |" in report

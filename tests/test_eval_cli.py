@@ -66,7 +66,9 @@ def test_ground_truth_scores_one_and_translation_scores_by_hand(split_root, tmp_
     s2 = json.loads((tmp_path / "o2" / "scores.json").read_text())
     assert s2["recalls"]["mssd"] == [0.0] * 4 + [1.0] * 6
     assert s2["AR_MSSD"] == pytest.approx(0.6, abs=1e-12)
-    assert s2["ADD(-S)"] == 0.0                          # 0.22 d > 0.1 d
+    # ADD of the carton (no symmetry) is the shift itself, 0.22 d > 0.1 d; the cup's ADD-S (closest
+    # points) is not: a hollow cup moved sideways still finds near points on its other wall
+    assert s2["per_object"]["2"]["ADD(-S)"] == 0.0
     assert json.loads(r.stdout)["AR"] == s2["AR"]
 
 

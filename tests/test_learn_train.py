@@ -183,7 +183,7 @@ def test_inference_writes_a_bop_csv_that_the_evaluation_scores(data, tmp_path):
     assert 0.0 <= s["AR"] <= 1.0
 
 
-def test_training_options_reach_the_card_and_inference(data, tmp_path):
+def test_training_options_reach_the_card_and_inference(data, tmp_path, capsys):
     """--input minmax (the paper's) and the offsets head with the twin minimum and the cosine
     schedule: the model card records them, the cosine ends at 0, and inference reads them back."""
     r = train(data, tmp_path / "paper", "--epochs", "1", "--max-steps", "1", "--input", "minmax")
@@ -207,7 +207,10 @@ def test_training_options_reach_the_card_and_inference(data, tmp_path):
     from dltpose.bop.results import load_results
     assert {e.obj_id for e in load_results(csv, known_obj_ids=[1, 2])} == {2}
 
-    bad = train(data, tmp_path / "bad", "--epochs", "1", "--head", "offsets", "--input", "minmax")
-    assert bad.returncode == 2 and "needs --input xyz" in bad.stderr
-    bad = train(data, tmp_path / "bad", "--epochs", "1", "--radial-twins")
-    assert bad.returncode == 2 and "--pseudo-symmetries" in bad.stderr and not (tmp_path / "bad").exists()
+    from dltpose.train.command import main as train_main     # argument errors: in this process
+    for extra, message in ((["--head", "offsets", "--input", "minmax"], "needs --input xyz"),
+                           (["--radial-twins"], "--pseudo-symmetries")):
+        with pytest.raises(SystemExit) as e:
+            train_main(["--data", str(data), *COMMON, "--out", str(tmp_path / "bad"), "--epochs", "1", *extra])
+        assert e.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()

@@ -15,6 +15,7 @@ import numpy as np
 from datagen.renderers import FrameImages
 from datagen.renderers.gl_platform import select_platform
 from datagen.renderers.pyrender.build import Built, SceneBuilder, scene_signature
+from datagen.renderers.pyrender.exact_depth import exact_depth
 from datagen.renderers.pyrender.lights import MAX_DIR
 from datagen.renderers.pyrender.projection import (GL_FROM_CV, camera_pose_gl, clip_planes, gl_projection,
                                                    silhouette_crop)
@@ -126,6 +127,7 @@ class PyrenderRenderer:
         cam.znear, cam.zfar = znear, zfar
         built.pscene.set_pose(built.camera_node, camera_pose_gl(view))
         visible = [it for it, ok in zip(built.items, in_view) if ok]
+        pos = {id(it): k for k, it in enumerate(built.items)}
         t["scene"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -140,9 +142,14 @@ class PyrenderRenderer:
 
         t0 = time.perf_counter()
         if fused:        # the colour pass wrote the index colours to attachment 1, and the depth
-            object_index, depth = self._read_ids(self._gl.GL_COLOR_ATTACHMENT1)
+            object_index, depth, triangle = self._read_ids(self._gl.GL_COLOR_ATTACHMENT1)
         else:
-            object_index, depth = self._seg_pass(visible, V, P, znear, zfar)
+            object_index, depth, triangle = self._seg_pass(visible, V, P, znear, zfar)
+        # The targets' depth (what their ground-truth maps are computed from) in float64 from the
+        # triangle each pixel sees: the same at the same pose however the pose was composed.
+        depth = exact_depth(depth, object_index, triangle, self.camera.K,
+                            [(it.index + 1, it.geo.prim.positions, it.geo.prim.indices, T_m2c[pos[id(it)]])
+                             for it in built.targets if in_view[pos[id(it)]]])
         t["seg"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -197,14 +204,15 @@ class PyrenderRenderer:
     def _ensure_fbo(self, w: int, h: int) -> None:
         """Bind (as draw framebuffer, drawing to attachment 0) this module's single-sample
         framebuffer, grown to at least w x h: RGBA8 colour (0), RGBA8 index colour (1), R32F
-        camera depth (2) and a 24-bit depth buffer."""
+        camera depth (2), R32UI triangle index (3) and a 24-bit depth buffer."""
         GL = self._gl
         cw, ch = self._fbo_size
         if self._fbo is None or w > cw or h > ch:
             self._delete_fbo()
             w, h = max(w, cw), max(h, ch)
-            cb, ib, zb, db = (int(x) for x in GL.glGenRenderbuffers(4))
-            for rb, fmt in ((cb, GL.GL_RGBA8), (ib, GL.GL_RGBA8), (zb, GL.GL_R32F), (db, GL.GL_DEPTH_COMPONENT24)):
+            cb, ib, zb, tb, db = (int(x) for x in GL.glGenRenderbuffers(5))
+            for rb, fmt in ((cb, GL.GL_RGBA8), (ib, GL.GL_RGBA8), (zb, GL.GL_R32F), (tb, GL.GL_R32UI),
+                            (db, GL.GL_DEPTH_COMPONENT24)):
                 GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, rb)
                 GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, fmt, w, h)
             fb = int(GL.glGenFramebuffers(1))
@@ -212,11 +220,12 @@ class PyrenderRenderer:
             GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT0, GL.GL_RENDERBUFFER, cb)
             GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT1, GL.GL_RENDERBUFFER, ib)
             GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT2, GL.GL_RENDERBUFFER, zb)
+            GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT3, GL.GL_RENDERBUFFER, tb)
             GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_DEPTH_ATTACHMENT, GL.GL_RENDERBUFFER, db)
             status = GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER)
             if status != GL.GL_FRAMEBUFFER_COMPLETE:
                 raise RuntimeError(f"offscreen framebuffer {w}x{h} incomplete (status {status:#x})")
-            self._fbo, self._fbo_size = (fb, cb, ib, zb, db), (w, h)
+            self._fbo, self._fbo_size = (fb, cb, ib, zb, tb, db), (w, h)
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self._fbo[0])
         GL.glDrawBuffers(1, [GL.GL_COLOR_ATTACHMENT0])
 
@@ -224,7 +233,7 @@ class PyrenderRenderer:
         if self._fbo is not None:
             GL = self._gl
             GL.glDeleteFramebuffers(1, [self._fbo[0]])
-            GL.glDeleteRenderbuffers(4, list(self._fbo[1:]))
+            GL.glDeleteRenderbuffers(5, list(self._fbo[1:]))
             self._fbo, self._fbo_size = None, (0, 0)
 
     def _draw(self, prim) -> None:
@@ -281,7 +290,8 @@ class PyrenderRenderer:
             GL.glDisable(GL.GL_DEPTH_TEST)
 
     def _seg_pass(self, items: list, V: np.ndarray, P: np.ndarray, znear: float, zfar: float):
-        """object_index (H, W) int32 and depth_mm (H, W) float32 from one single-sample pass."""
+        """object_index (H, W) int32, depth_mm (H, W) float32 and triangle (H, W) uint32 from one
+        single-sample pass."""
         GL = self._gl
         W, H = self.W, self.H
         self._ensure_fbo(W, H)
@@ -290,7 +300,8 @@ class PyrenderRenderer:
         GL.glDrawBuffers(3, [GL.GL_COLOR_ATTACHMENT0, GL.GL_NONE, GL.GL_COLOR_ATTACHMENT2])
         GL.glClearColor(0.0, 0.0, 0.0, 0.0)
         GL.glClearDepth(1.0)
-        GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
+        GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)    # (glClear is undefined on integer buffers)
+        GL.glDrawBuffers(4, [GL.GL_COLOR_ATTACHMENT0, GL.GL_NONE, GL.GL_COLOR_ATTACHMENT2, GL.GL_COLOR_ATTACHMENT3])
         self._geometry_state(depth_test=True)
         current = None
         for it in sorted(items, key=lambda it: (int(it.geo.prim.buf_flags), it.geo.closed)):
@@ -309,8 +320,9 @@ class PyrenderRenderer:
         return self._read_ids(GL.GL_COLOR_ATTACHMENT0)
 
     def _read_ids(self, attachment):
-        """object_index and depth_mm from this module's framebuffer: the 24-bit index colour of
-        ``attachment`` and the float32 camera depth of attachment 2 (0 where no object)."""
+        """object_index, depth_mm and triangle from this module's framebuffer: the 24-bit index
+        colour of ``attachment``, the float32 camera depth of attachment 2 (0 where no object) and
+        the triangle index of attachment 3."""
         GL = self._gl
         W, H = self.W, self.H
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._fbo[0])
@@ -320,7 +332,9 @@ class PyrenderRenderer:
         GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT2)
         z = self._read_pixels(W, H, GL.GL_RED, GL.GL_FLOAT, np.float32)[::-1]
         depth = np.where(idx > 0, z, np.float32(0)).astype(np.float32)
-        return idx, depth
+        GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT3)
+        tri = self._read_pixels(W, H, GL.GL_RED_INTEGER, GL.GL_UNSIGNED_INT, np.uint32)[::-1]
+        return idx, depth, tri
 
     def _mask_tiles(self, built: Built, targets: list, T_m2c: np.ndarray, in_view: dict, znear: float):
         """Per target: its crop (u0, v0, w, h) of the image that holds every pixel centre its
@@ -491,7 +505,8 @@ class PyrenderRenderer:
         GL.glClearDepth(1.0)
         GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
         if with_ids:     # single-sample, so the index colours and depth are those of the seg pass
-            GL.glDrawBuffers(3, [GL.GL_COLOR_ATTACHMENT0, GL.GL_COLOR_ATTACHMENT1, GL.GL_COLOR_ATTACHMENT2])
+            GL.glDrawBuffers(4, [GL.GL_COLOR_ATTACHMENT0, GL.GL_COLOR_ATTACHMENT1, GL.GL_COLOR_ATTACHMENT2,
+                                 GL.GL_COLOR_ATTACHMENT3])
             GL.glClearBufferfv(GL.GL_COLOR, 1, np.zeros(4, np.float32))
             GL.glClearBufferfv(GL.GL_COLOR, 2, np.zeros(4, np.float32))
         L = built.lights

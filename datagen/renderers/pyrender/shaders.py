@@ -13,10 +13,11 @@ GLSL twin of :mod:`datagen.renderers.color`. Without MSAA it also writes the obj
 to a second attachment (``frag_index``), so the colour pass doubles as the segmentation pass.
 
 The geometry passes use :data:`GEOM_VS` / :data:`GEOM_FS`: the same clip coordinates as the colour
-pass (so the same coverage), a flat colour (the object index, or white for the masks) and, on a
-third attachment (float32), the camera depth z (mm) interpolated perspective-correctly, which is
-exact for a planar triangle up to float32 rounding (about 1e-7 relative) where the 24-bit depth
-buffer's resolution is z^2 / znear * 2^-24 (0.02 mm at 1 m with a 10 mm near plane). Both
+pass (so the same coverage), a flat colour (the object index, or white for the masks), on a
+third attachment (float32) the camera depth z (mm) interpolated perspective-correctly (exact for a
+planar triangle up to float32 rounding, about 1e-7 relative, where the 24-bit depth buffer's
+resolution is z^2 / znear * 2^-24: 0.02 mm at 1 m with a 10 mm near plane) and on a fourth
+(uint32) the triangle drawn, from which :mod:`.exact_depth` computes the targets' depth in float64. Both
 programs get their uniforms through :class:`Uniforms`. ``GL`` arguments are PyOpenGL's ``OpenGL.GL`` module, imported by the
 renderer once the platform is set.
 """
@@ -96,6 +97,7 @@ in float cam_z;
 layout(location = 0) out vec4 frag_color;
 layout(location = 1) out vec4 frag_index;         // the seg pass's colour, for the fused pass
 layout(location = 2) out float frag_z;            // the seg pass's camera depth, for the fused pass
+layout(location = 3) out uint frag_triangle;      // and the triangle drawn (its exact depth: exact_depth.py)
 const float PI = 3.141592653589793;
 
 vec3 srgb_to_linear(vec3 c) {
@@ -169,6 +171,7 @@ void main() {
     frag_color = vec4(linear_to_srgb(color), 1.0);
     frag_index = vec4(index_color, 1.0);
     frag_z = cam_z;
+    frag_triangle = uint(gl_PrimitiveID);
 }
 """
 
@@ -191,9 +194,11 @@ uniform vec3 color;
 in float cam_z;
 layout(location = 0) out vec4 frag_index;
 layout(location = 2) out float frag_z;
+layout(location = 3) out uint frag_triangle;
 void main() {
     frag_index = vec4(color, 1.0);
     frag_z = cam_z;
+    frag_triangle = uint(gl_PrimitiveID);
 }
 """
 
