@@ -9,6 +9,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+# Test workers share the cores (``./dev.sh test`` runs two): one worker's torch, OpenMP and Mesa
+# llvmpipe thread pools must not spin on the other's core. Set before anything starts a pool, and
+# inherited by the commands the tests run.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    _threads = str(max(1, (os.cpu_count() or 1) // max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))))
+    for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS"):
+        os.environ.setdefault(_var, _threads)
+
 import numpy as np
 import pytest
 
