@@ -7,8 +7,8 @@ Renders ``--frames`` IC-BIN frames with the pyrender generator (one scene per 10
 temporary folder, copies them into the official form (JPEG RGB, no gt/, no keypoints/, no
 markers) and runs the annotation on the copy, in this process with 1 worker or in K spawned
 processes as ``datagen.annotate --workers K`` does; each run starts from a fresh copy. Reports
-frames/s, ms per frame by part (reading the masks, the geometry render, the maps, the EXR write,
-measured in the 1-worker run) and the hours 50,000 frames would take at that rate; on a cluster
+frames/s, ms per frame by part (reading the masks, the geometry render, the maps, the EXR write:
+the annotator's own timings in the 1-worker run) and the hours 50,000 frames would take at that rate; on a cluster
 the scenes shard (``--shard I/N``) with no shared state, so N machines divide the time by N.
 """
 from __future__ import annotations
@@ -47,37 +47,6 @@ def official_copy(src: Path, dst: Path) -> Path:
     return dst
 
 
-def parts_per_frame(dataset_dir: Path) -> dict[str, float]:
-    """ms per frame of each part, from one in-process pass over the copy's frames."""
-    from dltpose.bop.camera import load_scene_camera
-    from dltpose.bop.gt_exr import write_gt_exr
-    from dltpose.bop.images import read_mask
-    from dltpose.bop.scene_gt import load_scene_gt
-
-    t = dict.fromkeys(("masks", "render", "maps", "write"), 0.0)
-    n = 0
-    with A.SceneAnnotator(A.AnnotateJob(str(dataset_dir), "train_pbr", resume=False)) as a:
-        for sid in layout.complete_scene_ids(dataset_dir / "train_pbr"):
-            sdir = layout.scene_dir(dataset_dir / "train_pbr", sid)
-            cams, gts = load_scene_camera(layout.scene_camera_path(sdir)), load_scene_gt(layout.scene_gt_path(sdir))
-            for im, cam in cams.items():
-                poses = gts.get(im, [])
-                t0 = time.perf_counter()
-                masks = [read_mask(layout.mask_path(sdir, im, k, visib=True)) for k in range(len(poses))]
-                t1 = time.perf_counter()
-                H, W = masks[0].shape
-                depth, index = a.render_models(cam.K, W, H, poses)
-                t2 = time.perf_counter()
-                frame, _ = A.gt_from_render(depth, index, masks, cam.K, poses, a.keypoints, a.infos)
-                t3 = time.perf_counter()
-                write_gt_exr(layout.gt_exr_path(sdir, im), frame)
-                t4 = time.perf_counter()
-                for k, dt in zip(t, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
-                    t[k] += dt
-                n += 1
-    return {k: 1000 * v / max(n, 1) for k, v in t.items()}
-
-
 def main() -> None:
     ap = parser(__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=40)
@@ -93,20 +62,16 @@ def main() -> None:
             root = tmp / f"bop_{workers}"
             d = official_copy(src, root / "icbin")
             ids = layout.complete_scene_ids(d / "train_pbr")
-            n = 0
+            stats: list[A.SceneStats] = []
             t0 = time.perf_counter()
-
-            def count(st: A.SceneStats) -> None:
-                nonlocal n
-                n += st.counts["frames"]
-
-            A.run_scenes(A.AnnotateJob(str(d), "train_pbr", resume=False), ids, workers, count)
+            A.run_scenes(A.AnnotateJob(str(d), "train_pbr", resume=False), ids, workers, stats.append)
             wall = time.perf_counter() - t0
+            n = sum(st.counts["frames"] for st in stats)
             fps = n / wall
             rows.append({"workers": workers, "frames": n, "seconds": wall, "frames_per_s": fps,
                          "hours_for_50k": BOP_TRAIN_PBR_FRAMES / fps / 3600})
             if workers == 1:
-                parts = parts_per_frame(d)
+                parts = {k: 1000 * sum(st.timings[k] for st in stats) / max(n, 1) for k in A.PARTS}
         H, W = read_rgb(next(iter(sorted(src.glob("train_pbr/*/rgb/*.png"))))).shape[:2]
         emit(f"datagen.annotate throughput (IC-BIN, {W}x{H}, pyrender geometry pass; wall time includes the "
              f"renderer's start)", ["workers", "frames", "seconds", "frames_per_s", "hours_for_50k"], rows, args.json,

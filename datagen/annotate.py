@@ -54,6 +54,7 @@ from dltpose.geometry.dense_maps import frame_maps
 
 ANNOTATED = ".annotated"          # SCENEID/gt/.annotated: this module's per-scene completion marker
 COUNTS = ("frames", "instances", "mask_visib_px", "instance_px", "uncovered_px", "occluded_px")
+PARTS = ("masks", "render", "maps", "write")     # a frame's work, timed in SceneStats.timings
 
 
 def annotated_marker(scene: Path) -> Path:
@@ -90,7 +91,7 @@ def gt_from_render(depth_mm: np.ndarray, object_index: np.ndarray, masks_visib: 
         n_uncov += int((front == 0).sum())
         n_occl += int(((front != 0) & (front != k + 1)).sum())
         instance[m & (object_index == k + 1)] = k + 1
-    depth = np.where(object_index > 0, depth_mm, 0).astype(np.float32)
+    depth = np.asarray(depth_mm, dtype=np.float32)          # 0 where no model: the render's
     maps = frame_maps(depth, instance, K, poses, keypoints, infos, dtype=np.float32)
     counts = {"frames": 1, "instances": len(poses), "mask_visib_px": n_mask,
               "instance_px": int((instance > 0).sum()), "uncovered_px": n_uncov, "occluded_px": n_occl}
@@ -113,6 +114,7 @@ class SceneStats:
     kept: int = 0                 # frames whose EXR an earlier run had written
     worst: list = field(default_factory=list)     # (disagreeing fraction, im_id) of the worst frames
     seconds: float = 0.0
+    timings: dict[str, float] = field(default_factory=lambda: dict.fromkeys(PARTS, 0.0))   # s per part, summed
 
 
 class SceneAnnotator:
@@ -173,21 +175,27 @@ class SceneAnnotator:
             if self.job.resume and path.is_file():
                 st.kept += 1
             else:
+                t0 = time.perf_counter()
                 masks = [read_mask(layout.mask_path(sdir, im_id, k, visib=True)) for k in range(len(poses))]
                 if masks:
                     H, W = masks[0].shape
                 else:
                     H, W = read_rgb(layout.image_path(sdir, im_id)).shape[:2]
+                t1 = time.perf_counter()
                 if poses:
                     depth, index = self.render_models(cam.K, W, H, poses)
                 else:
                     depth, index = np.zeros((H, W), np.float32), np.zeros((H, W), np.int32)
+                t2 = time.perf_counter()
                 try:
                     frame, counts = gt_from_render(depth, index, masks, cam.K, poses, self.keypoints, self.infos)
                 except ValueError as exc:
                     raise BopFormatError(layout.mask_path(sdir, im_id, 0, visib=True).parent, f"image {im_id}",
                                          str(exc)) from None
+                t3 = time.perf_counter()
                 write_gt_exr(path, frame)
+                for part, dt in zip(PARTS, (t1 - t0, t2 - t1, t3 - t2, time.perf_counter() - t3)):
+                    st.timings[part] += dt
                 for k, v in counts.items():
                     st.counts[k] += v
                 bad = counts["uncovered_px"] + counts["occluded_px"]
@@ -239,10 +247,10 @@ def run_scenes(job: AnnotateJob, scene_ids: Iterable[int], workers: int, on_scen
             on_scene(st)
 
 
-def check_split(dataset_dir: Path, split: str, scene_ids: Sequence[int]) -> int:
+def check_split(dataset_dir: Path, split: str, scene_ids: Sequence[int], infos: dict[int, ModelInfo]) -> int:
     """Check, before any rendering, what every scene needs: scene_camera.json and scene_gt.json
-    readable, every pose's model present, every mask_visib file there. Returns the frame count."""
-    infos = load_models_info(layout.models_info_path(dataset_dir / "models"))
+    readable, every pose's object among ``infos`` (models_info), every mask_visib file there.
+    Returns the frame count."""
     frames = 0
     for sid in scene_ids:
         sdir = layout.scene_dir(dataset_dir / split, sid)
@@ -300,9 +308,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise DltposeError(f"{split_dir}: no complete scene folders (SCENEID/ with scene_gt_info.json)")
     ids = [i for i in all_ids if i % shard_n == shard_i]
     check_output_dir(split_dir, "--split")
-    done = [i for i in ids if not args.overwrite and annotated_marker(layout.scene_dir(split_dir, i)).is_file()]
-    todo = [i for i in ids if i not in set(done)]
-    frames = check_split(dataset_dir, args.split, todo)
+    done = {i for i in ids if not args.overwrite and annotated_marker(layout.scene_dir(split_dir, i)).is_file()}
+    todo = [i for i in ids if i not in done]
+    frames = check_split(dataset_dir, args.split, todo, infos)
 
     existing = {i: p for i in infos if (p := layout.keypoints_path(layout.keypoints_dir(dataset_dir), i)).is_file()}
     if args.keypoints is not None and existing and done:
@@ -320,6 +328,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         note(f"{len(done)} of {len(ids)} scenes already annotated in {split_dir}: skipping them")
     job = AnnotateJob(str(dataset_dir), args.split, resume=not args.overwrite)
     totals = dict.fromkeys(COUNTS, 0)
+    parts = dict.fromkeys(PARTS, 0.0)
     kept, worst = 0, []
     t_start = time.perf_counter()
     bar = tqdm(total=frames, unit="frame", desc=f"annotate {args.dataset} {args.split}", file=sys.stderr,
@@ -330,6 +339,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         kept += st.kept
         for k, v in st.counts.items():
             totals[k] += v
+        for k, v in st.timings.items():
+            parts[k] += v
         worst.extend((f, st.scene_id, im) for f, im in st.worst)
         if args.workers > 1:
             bar.update(st.counts["frames"] + st.kept)
@@ -342,7 +353,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     n = totals["frames"]
     print(f"annotated {n} frames of {len(todo)} scenes in {split_dir} in {wall:.1f} s "
           f"({n / wall if wall > 0 else 0:.2f} frames/s); kept {kept} EXRs of an earlier run; "
-          f"keypoints {keypoints_digest(keypoints)}")
+          f"keypoints {keypoints_digest(keypoints)}; per frame: "
+          + ", ".join(f"{k} {1000 * v / max(n, 1):.0f} ms" for k, v in parts.items())
+          + (f" (summed over {args.workers} workers)" if args.workers > 1 else ""))
     mv = max(totals["mask_visib_px"], 1)
     print(f"mask_visib pixels {totals['mask_visib_px']}: in the EXR {totals['instance_px']} "
           f"({100 * totals['instance_px'] / mv:.3f} %), the model does not reach {totals['uncovered_px']} "

@@ -423,7 +423,7 @@ def diagnose(run: Path, data: Path, dataset: str = "icbin", split: str = "test",
     surfaces = load_surfaces(models_dir, obj_ids, seed=seed, infos=infos)
     truths = object_truths(oracles, surfaces, infos)
 
-    images = image_list(split_dir, None, dataset_dir, split)
+    images = image_list(split_dir, default_targets(dataset_dir, split))
     if max_images is not None:
         images = images[:max_images]
     if not images:

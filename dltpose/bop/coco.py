@@ -67,9 +67,9 @@ def counts_from_string(text: str) -> list[int]:
     return counts
 
 
-def rle_decode(rle: dict) -> np.ndarray:
-    """(H, W) bool mask from a COCO RLE, ``counts`` uncompressed (a list) or compressed (a string).
-    ValueError when the counts are negative or do not add up to H * W."""
+def rle_counts(rle: dict) -> list[int]:
+    """The run lengths of a COCO RLE (``counts`` a list or a compressed string), checked against
+    its ``size`` without building the mask: ValueError when negative or not adding up to H * W."""
     h, w = (int(v) for v in rle["size"])
     counts = rle["counts"]
     if isinstance(counts, (str, bytes)):
@@ -78,6 +78,14 @@ def rle_decode(rle: dict) -> np.ndarray:
     if any(c < 0 for c in counts) or sum(counts) != h * w:
         raise ValueError(f"RLE counts sum to {sum(counts)} (negative runs: {sum(c < 0 for c in counts)}), "
                          f"but size {h} x {w} has {h * w} pixels")
+    return counts
+
+
+def rle_decode(rle: dict) -> np.ndarray:
+    """(H, W) bool mask from a COCO RLE, ``counts`` uncompressed (a list) or compressed (a string).
+    ValueError when the counts are negative or do not add up to H * W (:func:`rle_counts`)."""
+    h, w = (int(v) for v in rle["size"])
+    counts = rle_counts(rle)
     vals = np.zeros(h * w, dtype=bool)
     pos, val = 0, False
     for c in counts:

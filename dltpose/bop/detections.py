@@ -21,7 +21,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from dltpose.bop.coco import rle_decode
+from dltpose.bop.coco import rle_counts, rle_decode
 from dltpose.bop.fileio import load_json, write_text_atomic
 from dltpose.errors import BopFormatError
 
@@ -60,8 +60,8 @@ def _number(v: Any, path: Path, where: str, integer: bool = False) -> float:
 
 def load_detections(path: str | Path) -> dict[tuple[int, int], list[ExternalDetection]]:
     """Read a detections file into ``{(scene_id, im_id): [detections, highest score first]}``.
-    Every entry is checked here (fields, types, the RLE's size and counts), so a bad file fails at
-    once with the entry's index and field."""
+    Every entry is checked here (fields, types, the RLE's size and counts, not decoded), so a bad
+    file fails at once with the entry's index and field."""
     path = Path(path)
     data = load_json(path)
     if not isinstance(data, list):
@@ -87,7 +87,7 @@ def load_detections(path: str | Path) -> dict[tuple[int, int], list[ExternalDete
         if not (isinstance(size, list) and len(size) == 2 and all(isinstance(v, int) and v > 0 for v in size)):
             raise BopFormatError(path, f"{where} segmentation size", f"expected [height, width], got {size!r}")
         try:
-            rle_decode(seg)
+            rle_counts(seg)                       # checked here, decoded when its image is reached
         except (ValueError, TypeError) as exc:
             raise BopFormatError(path, f"{where} segmentation counts", str(exc)) from None
         box = e.get("bbox")

@@ -221,10 +221,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = write_icbin_models(args.out)
     from dltpose.datasets.models_eval import ensure_models_eval, models_eval_dir
     ev = models_eval_dir(out.parent)
-    for obj_id in (1, 2):                    # made again from the models just written
-        layout_path = ev / f"obj_{obj_id:06d}.ply"
-        if layout_path.is_file():
-            layout_path.unlink()
+    for old in ev.glob("obj_*.ply"):         # made again from the models just written
+        old.unlink()
     ensure_models_eval(out, ev)
     print(f"wrote the built-in IC-BIN models to {out} and their evaluation models to {ev}")
     return 0

@@ -63,11 +63,9 @@ from dltpose.infer.models import load_pose_models, load_surfaces, oracle_radial_
 from dltpose.infer.outputs import EST_COLOUR, GT_COLOUR, draw_overlay, save_points
 
 
-def image_list(split_dir: Path, targets_path: Path | None, dataset_dir: Path, split: str) -> list[tuple[int, int]]:
-    """(scene_id, im_id) to process: those of the targets file (given, or the dataset's own for a
-    test split, :func:`dltpose.bop.targets.default_targets`), else every image of the split."""
-    if targets_path is None:
-        targets_path = default_targets(dataset_dir, split)
+def image_list(split_dir: Path, targets_path: Path | None) -> list[tuple[int, int]]:
+    """(scene_id, im_id) to process: those of the targets file when there is one, else every
+    image of the split."""
     if targets_path is not None:
         return read_targets(targets_path)[1]
     out = []
@@ -147,7 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                        f"--out {args.run / 'detector'}, or pass --oracle-masks")
         detector = Detector.load(det_path, device=str(device))
     targets_path = args.targets if args.targets is not None else default_targets(dataset_dir, args.split)
-    images = image_list(split_dir, targets_path, dataset_dir, args.split)
+    images = image_list(split_dir, targets_path)
     if args.max_images is not None:
         images = images[:args.max_images]
     ests, ests0 = [], []

@@ -127,7 +127,8 @@ class PyrenderRenderer:
         cam.znear, cam.zfar = znear, zfar
         built.pscene.set_pose(built.camera_node, camera_pose_gl(view))
         visible = [it for it, ok in zip(built.items, in_view) if ok]
-        pos = {id(it): k for k, it in enumerate(built.items)}
+        in_view_by_item = {id(it): ok for it, ok in zip(built.items, in_view)}
+        T_by_item = {id(it): T for it, T in zip(built.items, T_m2c)}
         t["scene"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -148,12 +149,11 @@ class PyrenderRenderer:
         # The targets' depth (what their ground-truth maps are computed from) in float64 from the
         # triangle each pixel sees: the same at the same pose however the pose was composed.
         depth = exact_depth(depth, object_index, triangle, self.camera.K,
-                            [(it.index + 1, it.geo.prim.positions, it.geo.prim.indices, T_m2c[pos[id(it)]])
-                             for it in built.targets if in_view[pos[id(it)]]])
+                            [(it.index + 1, it.geo.prim.positions, it.geo.prim.indices, T_by_item[id(it)])
+                             for it in built.targets if in_view_by_item[id(it)]])
         t["seg"] = time.perf_counter() - t0
 
         t0 = time.perf_counter()
-        in_view_by_item = {id(it): ok for it, ok in zip(built.items, in_view)}
         masks = self._mask_pass(built.targets, T_m2c, in_view_by_item, built, V, P, znear, object_index)
         t["masks"] = time.perf_counter() - t0
         return FrameImages(rgb=rgb, depth_mm=depth, object_index=object_index, full_masks=masks, timings=t)
