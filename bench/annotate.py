@@ -72,7 +72,7 @@ def main() -> None:
                          "hours_for_50k": BOP_TRAIN_PBR_FRAMES / fps / 3600})
             if workers == 1:
                 parts = {k: 1000 * sum(st.timings[k] for st in stats) / max(n, 1) for k in A.PARTS}
-        H, W = read_rgb(next(iter(sorted(src.glob("train_pbr/*/rgb/*.png"))))).shape[:2]
+        H, W = read_rgb(next(iter(sorted(src.glob("train_pbr/*/rgb/*.*"))))).shape[:2]
         emit(f"datagen.annotate throughput (IC-BIN, {W}x{H}, pyrender geometry pass; wall time includes the "
              f"renderer's start)", ["workers", "frames", "seconds", "frames_per_s", "hours_for_50k"], rows, args.json,
              ms_per_frame_1_worker={k: round(v, 1) for k, v in parts.items()},

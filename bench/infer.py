@@ -150,7 +150,7 @@ def main() -> None:
     imgs = []
     for g in groups:
         r = ds.refs[g[0]]
-        imgs.append(read_rgb(layout.rgb_path(layout.scene_dir(root / "icbin" / "test", r.scene_id), r.im_id)))
+        imgs.append(read_rgb(layout.image_path(layout.scene_dir(root / "icbin" / "test", r.scene_id), r.im_id)))
     for bb in (b for b in args.detectors.split(",") if b):
         torch.manual_seed(0)
         model = build_maskrcnn(len(ds.obj_ids) + 1, backbone=bb, min_size=480, max_size=640).to(device).eval()

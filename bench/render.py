@@ -5,8 +5,12 @@
 
 Runs whole scenes of the IC-BIN preset exactly as ``datagen.render`` does (sampling, physics,
 render, ground truth, BOP + EXR writing) into a temporary folder, and reports ms per frame by
-stage, complete frames/s, peak resident memory and the growth of resident memory between the
-end of the first scene and the end of the run. With 1 worker everything runs in this process;
+stage (wall time of the worker's own thread), the CPU time of encoding and writing each kind of
+file (``rgb_file`` ... ``masks_file``: the writer's threads, which overlap the next frame's
+render), the process's CPU time over all its threads (``cpu_ms``: OpenGL's and the encoders'
+included; two cores give at most 2000 ms of CPU a second), complete frames/s, peak resident
+memory and the growth of resident memory between the end of the first scene and the end of the
+run. With 1 worker everything runs in this process;
 with K > 1, scenes go to K spawned worker processes as ``datagen.render --workers K`` does
 (frames/s from the first scene handed out to the last one collected, after every worker has
 started; stage times and memory are then summed / taken over the workers' reports).
@@ -27,7 +31,23 @@ from bench.report import emit, parser
 from datagen import runners
 from datagen.blender_io import quiet_stdout
 from datagen.job import STAGES, Job, SceneWorker, prepare_dataset_dir, scaled_camera
+from datagen.writer import FILE_KINDS
 from dltpose.datasets import open_dataset
+
+
+# Per frame: the worker's stages (wall), the CPU of the writer's threads by kind of file, and the
+# process's CPU over all its threads (renderer and encoders included).
+COLUMNS = (*STAGES, *(f"{k}_file" for k in FILE_KINDS), "cpu")
+
+
+def add_stats(totals: dict, stats: dict) -> None:
+    """Add one scene's statistics (:meth:`datagen.job.SceneWorker.render_scene`, plus ``cpu_s``)
+    to ``totals`` (seconds by :data:`COLUMNS`)."""
+    for k, v in stats["timings"].items():
+        totals[k] += v
+    for k, v in stats["file_cpu"].items():
+        totals[f"{k}_file"] += v
+    totals["cpu"] += stats["cpu_s"]
 
 
 def rss_mb() -> float:
@@ -41,7 +61,9 @@ def _started(_: int) -> int:
 
 
 def _scene_in_worker(scene_id: int) -> dict:
+    c0 = time.process_time()
     stats = runners.render_in_pool_worker(scene_id)
+    stats["cpu_s"] = time.process_time() - c0
     stats["rss_mb"] = rss_mb()
     stats["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return stats
@@ -55,7 +77,7 @@ def run_pool(renderer: str, frames: int, frames_per_scene: int, image_scale: flo
     prepare_dataset_dir(source, out / "icbin", camera, None, 0)
     job = Job("icbin", None, str(out), "train_pbr", 0, frames_per_scene, renderer, options, image_scale)
     n_scenes = -(-frames // frames_per_scene)
-    totals = dict.fromkeys(STAGES, 0.0)
+    totals = dict.fromkeys(COLUMNS, 0.0)
     done, peak = 0, 0.0
     with mp.get_context("spawn").Pool(workers, initializer=runners.init_pool_worker, initargs=(job,)) as pool:
         pool.map(_started, range(workers), chunksize=1)
@@ -63,8 +85,7 @@ def run_pool(renderer: str, frames: int, frames_per_scene: int, image_scale: flo
         for stats in pool.imap_unordered(_scene_in_worker, range(n_scenes)):
             done += stats["frames"]
             peak = max(peak, stats["peak_rss_mb"])
-            for k, v in stats["timings"].items():
-                totals[k] += v
+            add_stats(totals, stats)
         wall = time.perf_counter() - t0
     row = {"renderer": renderer, "workers": workers, "frames": done, "scenes": n_scenes,
            "size": f"{camera.width}x{camera.height}", "frames_per_s": done / wall}
@@ -84,15 +105,16 @@ def run(renderer: str, frames: int, frames_per_scene: int, image_scale: float, o
     prepare_dataset_dir(source, out / "icbin", camera, None, 0)
     job = Job("icbin", None, str(out), "train_pbr", 0, frames_per_scene, renderer, options, image_scale)
     worker = SceneWorker(job)
-    totals = dict.fromkeys(STAGES, 0.0)
+    totals = dict.fromkeys(COLUMNS, 0.0)
     done = 0
     rss_first = None
     t0 = time.perf_counter()
     scene_id = 0
     while done < frames:
+        c0 = time.process_time()
         stats = worker.render_scene(scene_id)
-        for k, v in stats["timings"].items():
-            totals[k] += v
+        stats["cpu_s"] = time.process_time() - c0
+        add_stats(totals, stats)
         done += stats["frames"]
         scene_id += 1
         if rss_first is None:
@@ -127,7 +149,8 @@ def main() -> None:
         rows, extra = measure(args, counts)
     emit("datagen per-frame cost (IC-BIN preset; stage ms summed over workers)",
          ["renderer", "workers", "size", "frames", "scenes", "frames_per_s", "sample_ms", "physics_ms", "views_ms",
-          "render_ms", "gt_ms", "write_ms", "peak_rss_mb", "rss_growth_mb"], rows, args.json,
+          "render_ms", "gt_ms", "write_ms", *(f"{k}_file_ms" for k in FILE_KINDS), "cpu_ms", "peak_rss_mb",
+          "rss_growth_mb"], rows, args.json,
          **({k: extra[k] for k in ("cycles_vs_bare", "cycles_settings")} if extra and args.json else {}))
     if extra and not args.json:
         from bench import cycles

@@ -35,7 +35,8 @@ class Job:
     arguments of the renderer class; ``image_scale``: the preset camera's image scale;
     ``textures``: a folder of photographed PBR texture sets for the statics (absolute, so that
     every worker and Ray node finds it; :mod:`datagen.scene.pbr_textures`), None for procedural
-    textures."""
+    textures; ``rgb_format``: "auto" (JPEG for a train* split, PNG otherwise), "jpg" or "png"
+    (:func:`datagen.writer.rgb_extension`)."""
     dataset: str
     bop_path: str | None
     out_dir: str
@@ -46,6 +47,7 @@ class Job:
     renderer_options: dict
     image_scale: float
     textures: str | None = None
+    rgb_format: str = "auto"
 
 
 def scaled_camera(cam: CameraIntrinsics, s: float) -> CameraIntrinsics:
@@ -135,9 +137,17 @@ def prepare_keypoints(dataset_dir: Path, model_paths: dict[int, Path], user_keyp
 class SceneWorker:
     """One process's worker for ``job``: the dataset, the scaled camera, the keypoints that
     :func:`prepare_dataset_dir` wrote, and one renderer, set up once and used for every scene it
-    is given. Call :meth:`close` (or use it as a context manager) to free the renderer."""
+    is given. Call :meth:`close` (or use it as a context manager) to free the renderer.
+
+    While it is open, the process's BLAS library runs on one thread (restored by :meth:`close`).
+    A worker's parallelism is the scenes of other workers; its matrix products are small
+    ((n, 3) @ (3, 3) over the pixels of a frame), and OpenBLAS's pool threads spin between them,
+    which doubled the CPU time of a frame and took the core another worker needed
+    (measured with ``bench.render``: docs/measurements.md)."""
 
     def __init__(self, job: Job):
+        from threadpoolctl import ThreadpoolController
+
         from datagen.renderers import make_renderer
 
         self.job = job
@@ -147,11 +157,12 @@ class SceneWorker:
         kp_dir = keypoints_dir(self.dataset_dir)
         self.keypoints = {obj_id: load_keypoints(keypoints_path(kp_dir, obj_id)).keypoints
                           for obj_id in self.source.obj_ids}
-        self.renderer = make_renderer(job.renderer, self.camera, **job.renderer_options)
         self.textures = None                  # the texture sets of job.textures, scanned once per worker
         if job.textures is not None:
             from datagen.scene.pbr_textures import scan_texture_sets
             self.textures = scan_texture_sets(job.textures).sets
+        self.renderer = make_renderer(job.renderer, self.camera, **job.renderer_options)
+        self._blas_limit = ThreadpoolController().limit(limits=1, user_api="blas")
 
     def probe(self, scene, view):
         """The geometry of ``view`` from the renderer's own geometry pass (a renderer whose RGB
@@ -163,12 +174,14 @@ class SceneWorker:
     def render_scene(self, scene_id: int, on_frame=None) -> dict:
         """Sample, settle, render and write one scene (``on_frame()`` after each frame); returns
         its statistics: ``scene_id``, ``frames``, ``removed`` (objects physics took out),
-        ``timings`` (seconds per stage of :data:`STAGES`) and ``views`` (the camera draws and
-        their rejections, :attr:`datagen.views.ViewChooser.stats`; also in the scene's marker)."""
+        ``timings`` (seconds per stage of :data:`STAGES`), ``views`` (the camera draws and
+        their rejections, :attr:`datagen.views.ViewChooser.stats`; also in the scene's marker)
+        and ``file_cpu`` (CPU seconds of encoding and writing the frames' files, by kind: they
+        run on the writer's threads, beside the stages; :class:`datagen.writer.SceneWriter`)."""
         from datagen.physics import settle
         from datagen.scene.sample import candidate_views, sample_scene
         from datagen.views import ViewChooser, ViewRule
-        from datagen.writer import SceneWriter
+        from datagen.writer import SceneWriter, rgb_extension
 
         job, source = self.job, self.source
         recipe = source.preset.recipe
@@ -187,7 +200,8 @@ class SceneWorker:
                               # rendered. A Cycles frame costs seconds: its geometry is checked first.
                               probe=self.probe if hasattr(self.renderer, "geometry_renderer") else None)
         out = scene_dir(self.dataset_dir / job.split, scene_id)
-        writer = SceneWriter(out, scene, self.keypoints, source.models_info, source.preset.objects)
+        writer = SceneWriter(out, scene, self.keypoints, source.models_info, source.preset.objects,
+                             rgb_ext=rgb_extension(job.split, job.rgb_format))
         im_id = 0
         while im_id < job.frames:
             t0 = time.perf_counter()
@@ -210,10 +224,13 @@ class SceneWorker:
         t["gt"] += writer.timings["gt"]
         t["write"] += writer.timings["write"]
         return {"scene_id": scene_id, "frames": im_id, "removed": len(removed), "timings": t,
-                "views": dict(chooser.stats)}
+                "views": dict(chooser.stats), "file_cpu": dict(writer.file_cpu)}
 
     def close(self) -> None:
         self.renderer.close()
+        if self._blas_limit is not None:
+            self._blas_limit.restore_original_limits()
+            self._blas_limit = None
 
     def __enter__(self):
         return self

@@ -373,8 +373,8 @@ def _max_motion_mm(history: np.ndarray, points_mm: np.ndarray) -> np.ndarray:
     last = history[-1]
     dR = history[:, :, :3, :3] - last[:, :3, :3]                  # (W, N, 3, 3)
     dt = history[:, :, :3, 3] - last[:, :3, 3]                    # (W, N, 3)
-    disp = np.einsum("wnij,npj->wnpi", dR, points_mm) + dt[:, :, None, :]
-    return np.sqrt((disp ** 2).sum(-1)).max(axis=(0, 2))
+    disp = points_mm[None] @ dR.transpose(0, 1, 3, 2) + dt[:, :, None, :]      # (W, N, P, 3)
+    return np.sqrt(np.einsum("wnpi,wnpi->wnp", disp, disp).max(axis=(0, 2)))
 
 
 def settle(scene: Scene, *, max_time_s: float = 2.0, extend_time_s: float = 2.0, frame_rate: float = 30.0,

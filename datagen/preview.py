@@ -25,7 +25,7 @@ def preview(data: Path, split: str, scene_id: int, im_id: int, out: Path) -> Pat
     import matplotlib.pyplot as plt
 
     s = layout.scene_dir(data / split, scene_id)
-    rgb = read_rgb(layout.rgb_path(s, im_id))
+    rgb = read_rgb(layout.image_path(s, im_id))
     g = read_gt_exr(layout.gt_exr_path(s, im_id))
     obj = g.instance > 0
     depth = np.where(g.depth_mm > 0, g.depth_mm, np.nan)

@@ -3,7 +3,7 @@
     python -m datagen.render --dataset icbin [--bop-path ROOT] [--out DIR] [--scenes N]
         [--frames-per-scene M] [--renderer blender|pyrender] [--cycles default|fast] [--samples N]
         [--denoise none|fast|accurate] [--seed S] [--shard I/N] [--workers K] [--split NAME]
-        [--textures DIR] [--ray-address auto|local|HOST:PORT [--ray-cpus-per-task C]]
+        [--textures DIR] [--rgb-format auto|jpg|png] [--ray-address auto|local|HOST:PORT [--ray-cpus-per-task C]]
 
 Output: ``OUT/DATASET/SPLIT/SCENEID/`` per scene (see :mod:`datagen.writer`), and beside the
 splits ``OUT/DATASET/camera.json``, ``models/`` (the models used and their models_info.json) and
@@ -29,6 +29,11 @@ anything is written. The sets are box-mapped (each face takes the plane of its d
 one repeat 0.5-2 m on the surface; both renderers use colour, roughness and normal maps. The
 scene (layout, objects, lights, cameras) is the same with or without ``--textures``.
 
+The RGB images of a ``train*`` split are JPEG (quality 95), as in BOP's own train_pbr sets, and
+those of any other split lossless PNG (a generated test split stands in for BOP's real test
+images, which are PNG); ``--rgb-format jpg|png`` chooses one for every split. The ground truth
+(depth PNG, masks, the EXR) is lossless whatever the choice.
+
 This module is the command only: arguments -> :class:`datagen.job.Job` -> a runner
 (:mod:`datagen.runners`, :mod:`datagen.ray_backend`) -> the summary line.
 """
@@ -45,6 +50,7 @@ from datagen.job import STAGES, Job, prepare_dataset_dir, scaled_camera
 from datagen.renderers.blender import CYCLES_SETTINGS
 from datagen.runners import run_in_pool, run_in_process
 from datagen.views import REASONS
+from datagen.writer import RGB_FORMATS
 from dltpose.bop.layout import bop_root, scene_dir, scene_is_complete
 from dltpose.cli import check_output_dir, note, run_cli
 from dltpose.datasets import open_dataset
@@ -124,6 +130,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="photographed PBR texture sets for the bin, floor and walls instead of procedural ones: "
                          "DIR/NAME/NAME_*_Color.jpg|png with optional _Roughness, _NormalGL, _NormalDX or _Normal "
                          "(DirectX) maps (ambientCG / cc_textures layout)")
+    ap.add_argument("--rgb-format", choices=RGB_FORMATS, default="auto",
+                    help="RGB files: auto (default): JPEG for train* splits, as BOP's train_pbr, PNG for others; "
+                         "or jpg / png for every split")
     ap.add_argument("--gl", choices=("egl", "osmesa"),
                     help="offscreen OpenGL for pyrender and the ground-truth passes (default: $PYOPENGL_PLATFORM, "
                          "else egl; osmesa is the fallback for machines without EGL)")
@@ -182,7 +191,8 @@ def _run(args: argparse.Namespace, shard_i: int, shard_n: int, gl: str, ray_back
     prepare_dataset_dir(source, out, camera, args.keypoints, args.seed)
     options = cycles_options(args.cycles, args.samples, args.denoise) if args.renderer == "blender" else {}
     job = Job(args.dataset, args.bop_path, str(args.out), args.split, args.seed, args.frames_per_scene,
-              args.renderer, options, args.image_scale, None if args.textures is None else str(args.textures))
+              args.renderer, options, args.image_scale, None if args.textures is None else str(args.textures),
+              args.rgb_format)
     ids = [i for i in range(args.scenes) if i % shard_n == shard_i]
     split_dir = out / args.split
     todo = [i for i in ids if not scene_is_complete(scene_dir(split_dir, i))]

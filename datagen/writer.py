@@ -1,13 +1,16 @@
 """Writing rendered frames in the BOP layout plus one ground-truth EXR per frame.
 
 For a scene folder ``OUT/DATASET/SPLIT/SCENEID/`` a :class:`SceneWriter` writes, per frame,
-``rgb/IMID.png``, ``depth/IMID.png`` (uint16, depth_scale in scene_camera), ``mask/IMID_GTID.png``
-(full silhouette), ``mask_visib/IMID_GTID.png`` (visible part) and ``gt/IMID.exr``
-(:mod:`dltpose.bop.gt_exr`); at the end ``scene_camera.json``, ``scene_gt.json``,
-``scene_gt_info.json``, ``scene_gt_coco.json`` and, last, the completion marker ``.complete``;
-``.incomplete`` marks the folder from its creation until then (the markers and what makes a scene
-complete: :func:`dltpose.bop.layout.scene_is_complete`). Every file goes through a temporary name
-and a rename.
+``rgb/IMID.jpg`` or ``rgb/IMID.png`` (:func:`rgb_extension`), ``depth/IMID.png`` (uint16,
+depth_scale in scene_camera), ``mask/IMID_GTID.png`` (full silhouette),
+``mask_visib/IMID_GTID.png`` (visible part) and ``gt/IMID.exr`` (:mod:`dltpose.bop.gt_exr`); at
+the end ``scene_camera.json``, ``scene_gt.json``, ``scene_gt_info.json``, ``scene_gt_coco.json``
+and, last, the completion marker ``.complete``; ``.incomplete`` marks the folder from its
+creation until then (the markers and what makes a scene complete:
+:func:`dltpose.bop.layout.scene_is_complete`). The scene is the unit of atomicity: a folder
+without its marker is redone from scratch, so the per-frame files are written straight to their
+names (a temporary name, a chmod and a rename per file cost as much as encoding a mask, at ~35
+files a frame), and the scene JSONs and the marker through a temporary name and a rename.
 The per-instance annotations (BOP's gt_info, COCO's) are computed by :mod:`datagen.instance_info`.
 """
 from __future__ import annotations
@@ -33,23 +36,46 @@ from dltpose.bop.scene_gt import GtInfo, GtPose, save_scene_gt, save_scene_gt_in
 from dltpose.geometry.dense_maps import frame_maps
 
 DEPTH_SCALE = 0.1      # mm per depth-PNG unit of generated data: 0.1 mm steps up to 6.5 m
+RGB_FORMATS = ("auto", "jpg", "png")
+FILE_KINDS = ("rgb", "depth", "exr", "masks")     # the keys of SceneWriter.file_cpu
+
+
+def rgb_extension(split: str, rgb_format: str = "auto") -> str:
+    """The extension of the RGB files of a generated ``split``: ``rgb_format`` "jpg" or "png",
+    or "auto": ".jpg" (quality 95) for a ``train*`` split, as BOP's own PBR training images
+    (train_pbr) are, and lossless ".png" for any other (a test or validation split stands in for
+    BOP's real test images, which are PNG)."""
+    if rgb_format not in RGB_FORMATS:
+        raise ValueError(f"rgb_format must be one of {', '.join(RGB_FORMATS)}, not {rgb_format!r}")
+    if rgb_format == "auto":
+        return ".jpg" if split.startswith("train") else ".png"
+    return "." + rgb_format
 
 
 class SceneWriter:
     """Collects one scene's frames. ``keypoints[obj_id]`` (N_k, 3) mm and ``infos[obj_id]`` give
     the radial and NOCS channels; ``categories`` the COCO category names by object id.
 
-    Image files are encoded and written on background threads (PNG and EXR encoders release the
-    GIL), overlapping with the rendering of the next frame; at most one frame is in flight, and
-    :meth:`finish` waits for all of them (and re-raises their errors) before the marker."""
+    Image files are encoded and written on background threads (PNG, JPEG and EXR encoders
+    release the GIL), overlapping with the rendering of the next frame; at most one frame is in
+    flight, and :meth:`finish` waits for all of them (and re-raises their errors) before the
+    marker. ``file_cpu`` sums those threads' CPU seconds by kind of file (:data:`FILE_KINDS`)."""
 
     def __init__(self, scene_dir: Path, scene: Scene, keypoints: dict[int, np.ndarray],
-                 infos: dict[int, ModelInfo], categories: dict[int, str], depth_scale: float = DEPTH_SCALE):
+                 infos: dict[int, ModelInfo], categories: dict[int, str], depth_scale: float = DEPTH_SCALE,
+                 rgb_ext: str = ".png"):
+        if rgb_ext not in (".png", ".jpg"):
+            raise ValueError(f"rgb_ext must be '.png' or '.jpg', not {rgb_ext!r}")
         self.dir = Path(scene_dir)
         if self.dir.exists():
             shutil.rmtree(self.dir)          # an incomplete earlier attempt: redo it from scratch
         self.dir.mkdir(parents=True)
         write_text_atomic(self.dir / layout.SCENE_IN_PROGRESS, "")
+        for sub in (layout.rgb_path(self.dir, 0).parent, layout.depth_path(self.dir, 0).parent,
+                    layout.mask_path(self.dir, 0, 0).parent, layout.mask_path(self.dir, 0, 0, visib=True).parent,
+                    layout.gt_exr_path(self.dir, 0).parent):
+            sub.mkdir(exist_ok=True)          # once, so that the frames' straight writes need no mkdir
+        self.rgb_ext = rgb_ext
         self.scene = scene
         self.keypoints, self.infos, self.categories = keypoints, infos, categories
         self.depth_scale = depth_scale
@@ -59,13 +85,21 @@ class SceneWriter:
         self.coco_images: list[dict] = []
         self.coco_annotations: list[dict] = []
         self.timings = {"gt": 0.0, "write": 0.0}      # seconds, summed over frames
+        self.file_cpu = dict.fromkeys(FILE_KINDS, 0.0)   # CPU seconds of the encoding threads
         self._pool = ThreadPoolExecutor(max_workers=2)
         self._pending: list[Future] = []
 
     def _wait(self) -> None:
         pending, self._pending = self._pending, []
         for f in pending:
-            f.result()
+            kind, seconds = f.result()
+            self.file_cpu[kind] += seconds
+
+    @staticmethod
+    def _timed(kind: str, fn, *args) -> tuple[str, float]:
+        t0 = time.thread_time()
+        fn(*args)
+        return kind, time.thread_time() - t0
 
     def add_frame(self, im_id: int, view: CameraView, images: FrameImages) -> None:
         scene, d = self.scene, self.dir
@@ -85,9 +119,11 @@ class SceneWriter:
         t1 = time.perf_counter()
         self.timings["gt"] += t1 - t0
         self._wait()                                   # bound the work in flight to one frame
-        jobs = [(write_rgb, layout.rgb_path(d, im_id), images.rgb),
-                (write_depth, layout.depth_path(d, im_id), depth, self.depth_scale),
-                (write_gt_exr, layout.gt_exr_path(d, im_id), GtFrame(depth, instance, maps["radial"], maps["nocs"]))]
+        rgb_path = layout.rgb_path(d, im_id, self.rgb_ext)
+        jobs = [("exr", write_gt_exr, layout.gt_exr_path(d, im_id),
+                 GtFrame(depth, instance, maps["radial"], maps["nocs"]), False),
+                ("rgb", write_rgb, rgb_path, images.rgb, 95, False),
+                ("depth", write_depth, layout.depth_path(d, im_id), depth, self.depth_scale, False)]
         infos = []
         pixels = instance_pixels(instance, len(targets))
         shape = instance.shape
@@ -96,20 +132,19 @@ class SceneWriter:
             rows, cols = pixels[k]
             visible = np.zeros(shape, dtype=bool)
             visible[rows, cols] = True
-            jobs += [(write_mask, layout.mask_path(d, im_id, k), full),
-                     (write_mask, layout.mask_path(d, im_id, k, visib=True), visible)]
+            jobs += [("masks", write_mask, layout.mask_path(d, im_id, k), full, False),
+                     ("masks", write_mask, layout.mask_path(d, im_id, k, visib=True), visible, False)]
             info = gt_info_from_pixels(full, rows, cols, depth)
             infos.append(info)
             if info.px_count_visib > 0:
                 self.coco_annotations.append(coco_annotation(len(self.coco_annotations), im_id, poses[k].obj_id,
                                                              info, rows, cols, shape))
-        # The EXR first: it is the largest job.
-        self._pending = [self._pool.submit(fn, *a) for fn, *a in jobs[2:3] + jobs[:2] + jobs[3:]]
+        self._pending = [self._pool.submit(self._timed, *job) for job in jobs]     # the EXR, the largest, first
         self.timings["write"] += time.perf_counter() - t1
         self.cameras[im_id] = SceneCamera(K.copy(), self.depth_scale, view.R_w2c.copy(), view.t_w2c_mm.copy())
         self.gt[im_id] = poses
         self.gt_info[im_id] = infos
-        self.coco_images.append({"id": int(im_id), "file_name": f"rgb/{im_id:06d}.png",
+        self.coco_images.append({"id": int(im_id), "file_name": rgb_path.relative_to(d).as_posix(),
                                  "width": int(scene.camera.width), "height": int(scene.camera.height)})
 
     def finish(self, summary: dict) -> None:

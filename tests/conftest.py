@@ -218,7 +218,7 @@ def official_train_pbr(dataset_dir: Path, dst: Path, split: str = "train_pbr", r
                 nid = r * n + j
                 for f, d in docs.items():
                     new[f][str(nid)] = d[str(im)]
-                write_rgb(layout.rgb_path(out, nid, ".jpg"), read_rgb(layout.rgb_path(src, im)))
+                write_rgb(layout.rgb_path(out, nid, ".jpg"), read_rgb(layout.image_path(src, im)))
                 (out / "depth").mkdir(exist_ok=True)
                 shutil.copy2(layout.depth_path(src, im), layout.depth_path(out, nid))
                 for k in range(len(docs["scene_gt.json"][str(im)])):
@@ -283,7 +283,7 @@ def official_test_set(dataset_dir: Path, root: Path, name: str, split: str = "te
             old = cams[key]["depth_scale"]
             write_depth(layout.depth_path(out, im), read_depth(layout.depth_path(src, im), old), scale)
             cams[key]["depth_scale"] = scale
-            rgb = read_rgb(layout.rgb_path(src, im))
+            rgb = read_rgb(layout.image_path(src, im))
             if image_form == "gray":
                 p = out / "gray" / f"{im:06d}.tif"
                 p.parent.mkdir(exist_ok=True)

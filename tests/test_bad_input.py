@@ -44,8 +44,9 @@ def _cut(src: Path, dst: Path, n: int) -> Path:
 
 def test_file_checks_on_real_frames_and_cut_copies(tiny_split, tmp_path):
     scene = tiny_split / "icbin" / "train_pbr" / "000000"
-    png, depth, exr = layout.rgb_path(scene, 0), layout.depth_path(scene, 0), layout.gt_exr_path(scene, 0)
-    assert check_png(png) == check_png(depth) == check_exr(exr) == (160, 120)     # --image-scale 0.25
+    png, depth, exr = layout.mask_path(scene, 0, 0), layout.depth_path(scene, 0), layout.gt_exr_path(scene, 0)
+    rgb = layout.rgb_path(scene, 0, ".jpg")                          # a train split's RGB is JPEG, as BOP's train_pbr
+    assert check_jpeg(rgb) == check_png(png) == check_png(depth) == check_exr(exr) == (160, 120)   # --image-scale 0.25
     size = exr.stat().st_size
     for n, says in ((size - 1, "chunk"), (size // 2, "chunk"), (40, "header does not end")):
         with pytest.raises(BopFormatError, match=says) as e:
@@ -122,8 +123,8 @@ def test_one_definition_of_a_complete_scene(tiny_split, tmp_path):
     assert "1 of 2 scenes already complete" in r.stderr
     assert (killed / ".complete").is_file() and not (killed / ".incomplete").exists()
     assert layout.scene_dir(split, 0).joinpath(".complete").read_bytes() == before
-    a = np.frombuffer(layout.rgb_path(killed, 1).read_bytes(), np.uint8)
-    b = np.frombuffer(layout.rgb_path(layout.scene_dir(tiny_split / "icbin" / "train_pbr", 1), 1).read_bytes(), np.uint8)
+    a = np.frombuffer(layout.image_path(killed, 1).read_bytes(), np.uint8)
+    b = np.frombuffer(layout.image_path(layout.scene_dir(tiny_split / "icbin" / "train_pbr", 1), 1).read_bytes(), np.uint8)
     assert np.array_equal(a, b)                            # redone, byte for byte (the same seed)
 
 

@@ -111,6 +111,75 @@ def test_gt_exr_round_trip_bitwise_and_errors(tmp_path, rng):
         read_gt_exr(tmp_path / "junk.exr")
 
 
+def test_gt_exr_is_written_at_its_zstd_level_and_straight_writes_match(tmp_path, rng):
+    import ctypes
+
+    import OpenEXR
+
+    from dltpose.bop.gt_exr import ZSTD_LEVEL
+
+    H, W = 96, 128
+    f = GtFrame(rng.random((H, W), dtype=np.float32) * 900, rng.integers(0, 4, (H, W)).astype(np.uint32),
+                rng.random((H, W, 4), dtype=np.float32) * 200, rng.random((H, W, 3), dtype=np.float32))
+    write_gt_exr(tmp_path / "a.exr", f)
+    lib = ctypes.CDLL(OpenEXR.__file__)          # the library the binding writes with
+    level = ctypes.c_int(-1)
+    lib.exr_get_default_zstd_compression_level(ctypes.byref(level))
+    assert level.value == ZSTD_LEVEL == 4
+    write_gt_exr(tmp_path / "b.exr", f, atomic=False)
+    assert (tmp_path / "a.exr").read_bytes() == (tmp_path / "b.exr").read_bytes()
+    # the binding's own default level (5) compresses the same pixels into other bytes
+    lib.exr_set_default_zstd_compression_level(5)
+    try:
+        with OpenEXR.File({"compression": OpenEXR.ZSTD_COMPRESSION, "type": OpenEXR.scanlineimage},
+                          {"depth": f.depth_mm}) as x:
+            x.write(str(tmp_path / "c5.exr"))
+    finally:
+        lib.exr_set_default_zstd_compression_level(ZSTD_LEVEL)
+    with OpenEXR.File({"compression": OpenEXR.ZSTD_COMPRESSION, "type": OpenEXR.scanlineimage},
+                      {"depth": f.depth_mm}) as x:
+        x.write(str(tmp_path / "c2.exr"))
+    assert (tmp_path / "c5.exr").read_bytes() != (tmp_path / "c2.exr").read_bytes()
+    assert np.array_equal(read_exr_depth(tmp_path / "c5.exr"), read_exr_depth(tmp_path / "c2.exr"))
+
+
+def test_gt_exr_bytes_do_not_depend_on_the_zstd_the_process_loaded(tmp_path, rng):
+    """A libzstd.so.1 in the global namespace (OpenGL's, or pymeshlab's bundled copy) interposes
+    the OpenEXR binding's own zstd; the level is chosen so that every copy writes the same bytes."""
+    import glob
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    site = Path(np.__file__).resolve().parent.parent
+    libs = sorted({*glob.glob(str(site / "pymeshlab" / "lib" / "libzstd.so*")),
+                   *glob.glob(str(site / "pillow.libs" / "libzstd*")), *glob.glob("/usr/lib/*/libzstd.so.1")})
+    assert any("pymeshlab" in x for x in libs)       # 1.4.8: the copy that differs at levels 1-3
+    f = GtFrame(rng.random((64, 96), dtype=np.float32) * 900, rng.integers(0, 4, (64, 96)).astype(np.uint32),
+                rng.random((64, 96, 4), dtype=np.float32) * 200, rng.random((64, 96, 3), dtype=np.float32))
+    np.savez(tmp_path / "f.npz", depth=f.depth_mm, instance=f.instance, radial=f.radial_mm, nocs=f.nocs)
+    code = ("import ctypes, sys, numpy as np\n"
+            "if sys.argv[1]: ctypes.CDLL(sys.argv[1], mode=ctypes.RTLD_GLOBAL)\n"
+            "from dltpose.bop.gt_exr import GtFrame, write_gt_exr\n"
+            "a = np.load(sys.argv[2])\n"
+            "write_gt_exr(sys.argv[3], GtFrame(a['depth'], a['instance'], a['radial'], a['nocs']))\n")
+    out = {}
+    for i, lib in enumerate(["", *libs]):
+        dst = tmp_path / f"{i}.exr"
+        subprocess.run([sys.executable, "-c", code, lib, str(tmp_path / "f.npz"), str(dst)], check=True)
+        out[lib or "own"] = dst.read_bytes()
+    assert len(set(out.values())) == 1, sorted(out)
+    g = read_gt_exr(tmp_path / "0.exr")
+    assert np.array_equal(g.radial_mm, f.radial_mm) and np.array_equal(g.instance, f.instance)
+
+
+def read_exr_depth(path):
+    import OpenEXR
+
+    with OpenEXR.File(str(path)) as x:
+        return np.array(x.channels()["depth"].pixels)
+
+
 def test_scaled_camera_keeps_pixel_centres():
     cam = CameraIntrinsics.from_params(550, 540, 316, 244, 640, 480)
     s = scaled_camera(cam, 0.25)

@@ -53,7 +53,8 @@ def test_layout_and_files(run_a):
     assert sorted(gt) == [0, 1]
     n = len(gt[0])
     for im in (0, 1):
-        assert layout.rgb_path(s, im).is_file() and layout.depth_path(s, im).is_file()
+        assert layout.rgb_path(s, im, ".jpg").is_file() and layout.depth_path(s, im).is_file()
+        assert not layout.rgb_path(s, im).exists()                   # train_pbr RGB is JPEG only, as BOP's
         assert layout.gt_exr_path(s, im).is_file()
         for k in range(n):
             assert layout.mask_path(s, im, k).is_file() and layout.mask_path(s, im, k, visib=True).is_file()
@@ -221,3 +222,50 @@ def test_any_bop_root_renders(tmp_path, ycbv_models):
     assert gt and {p.obj_id for p in gt} <= {1, 2}
     info = bop.load_models_info(tmp_path / "o" / "scans" / "models" / "models_info.json")
     assert abs(info[1].diameter_mm - 172.063) < 5e-4
+
+
+def test_rgb_files_are_jpeg_in_train_splits_and_png_elsewhere(run_a, tmp_path):
+    from datagen.render import main
+    from datagen.writer import rgb_extension
+    from dltpose.bop.images import read_rgb
+
+    assert [rgb_extension(s) for s in ("train_pbr", "train", "test", "val")] == [".jpg", ".jpg", ".png", ".png"]
+    assert rgb_extension("test", "jpg") == ".jpg" and rgb_extension("train_pbr", "png") == ".png"
+    with pytest.raises(ValueError, match="rgb_format"):
+        rgb_extension("train_pbr", "tif")
+    s = run_a / "icbin" / "train_pbr" / "000000"
+    coco = json.loads((s / "scene_gt_coco.json").read_text())
+    assert [im["file_name"] for im in coco["images"]] == ["rgb/000000.jpg", "rgb/000001.jpg"]
+    # The same frame as lossless PNG (--rgb-format png): the JPEG is within quality 95's error of it,
+    # and the ground truth does not depend on the choice.
+    one = ["--dataset", "icbin", "--renderer", "pyrender", "--scenes", "1", "--frames-per-scene", "2",
+           "--image-scale", "0.25", "--seed", "5"]
+    assert main([*one, "--out", str(tmp_path / "png"), "--rgb-format", "png"]) == 0
+    p = tmp_path / "png" / "icbin" / "train_pbr" / "000000"
+    assert sorted(x.name for x in (p / "rgb").iterdir()) == ["000000.png", "000001.png"]
+    exact, lossy = read_rgb(layout.rgb_path(p, 0)).astype(float), read_rgb(layout.rgb_path(s, 0, ".jpg")).astype(float)
+    err = np.abs(exact - lossy)
+    assert 0 < err.mean() < 2.5 and err.max() < 40          # 4:4:4 (4:2:0 here: mean 4, max over 80)
+    for f in ("depth/000000.png", "gt/000000.exr", "mask_visib/000000_000000.png", "scene_gt_info.json"):
+        assert (p / f).read_bytes() == (s / f).read_bytes(), f
+    assert main([*one, "--frames-per-scene", "1", "--split", "test", "--out", str(tmp_path / "t")]) == 0
+    assert [x.name for x in (tmp_path / "t" / "icbin" / "test" / "000000" / "rgb").iterdir()] == ["000000.png"]
+
+
+def test_a_scene_worker_runs_blas_on_one_thread_while_open(tiny_split):
+    from threadpoolctl import ThreadpoolController, threadpool_limits
+
+    from datagen.job import Job, SceneWorker
+
+    def blas_threads():
+        return [(i["filepath"], i["num_threads"]) for i in ThreadpoolController().info() if i["user_api"] == "blas"]
+
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = blas_threads()
+        assert max(n for _, n in before) == min(2, os.cpu_count())     # numpy's OpenBLAS
+        worker = SceneWorker(Job("icbin", None, str(tiny_split), "train_pbr", 4, 1, "pyrender", {}, 0.25))
+        try:
+            assert {n for _, n in blas_threads()} == {1}
+        finally:
+            worker.close()
+        assert blas_threads() == before

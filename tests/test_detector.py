@@ -98,7 +98,7 @@ def test_targets_equal_the_coco_rle_and_mask_visib_pngs(split_root):
         scene = layout.scene_dir(split_root / "icbin" / "train_pbr", sid)
         (gt, info), coco = files[sid], coco_of(scene)
         assert image.dtype == torch.float32 and image.shape == (3, 120, 160)
-        rgb = read_rgb(layout.rgb_path(scene, im))
+        rgb = read_rgb(layout.image_path(scene, im))
         assert torch.equal(image, torch.from_numpy(rgb.transpose(2, 0, 1).astype(np.float32) / 255.0))
         expected = kept_gt_ids(info[im])
         assert t["gt_ids"].tolist() == expected and len(expected) > 0
@@ -501,7 +501,7 @@ def test_detector_load_round_trip_gives_identical_detections(split_root, tmp_pat
     path = tmp_path / "det.pt"
     save_checkpoint(path, detector_checkpoint(model, cfg))
     loaded = Detector.load(path)
-    rgb = read_rgb(layout.rgb_path(scene0(split_root), 0))
+    rgb = read_rgb(layout.image_path(scene0(split_root), 0))
     a, b = mem.detect(rgb, score_thresh=0.0), loaded.detect(rgb, score_thresh=0.0)
     assert 0 < len(a) == len(b) <= 12
     for x, y in zip(a, b):

@@ -209,7 +209,7 @@ class Truth:
         self.pose = load_scene_gt(layout.scene_gt_path(scene))[im_id][gt_id]
         self.exr = read_gt_exr(layout.gt_exr_path(scene, im_id))
         self.mask = read_mask(layout.mask_path(scene, im_id, gt_id, visib=True))
-        self.rgb = read_rgb(layout.rgb_path(scene, im_id))
+        self.rgb = read_rgb(layout.image_path(scene, im_id))
         self.depth = read_depth(layout.depth_path(scene, im_id), self.cam.depth_scale)
 
     def radial_mm(self, rows: np.ndarray, cols: np.ndarray, keypoints: np.ndarray, R=None, t=None):

@@ -350,7 +350,7 @@ def test_same_seed_same_textures_same_bytes_and_the_same_scene_as_without(texdir
     for name, extra in (("a", ["--textures", str(texdir)]), ("b", ["--textures", str(texdir)]), ("plain", [])):
         assert main([*common, "--out", str(tmp_path / name), *extra]) == 0
     scene = Path("icbin/train_pbr/000000")
-    rgb = {k: (tmp_path / k / scene / "rgb/000000.png").read_bytes() for k in ("a", "b", "plain")}
+    rgb = {k: (tmp_path / k / scene / "rgb/000000.jpg").read_bytes() for k in ("a", "b", "plain")}
     assert rgb["a"] == rgb["b"] and rgb["a"] != rgb["plain"]
     for f in ("scene_gt.json", "scene_camera.json", "depth/000000.png"):
         assert (tmp_path / "a" / scene / f).read_bytes() == (tmp_path / "plain" / scene / f).read_bytes(), f

@@ -154,7 +154,7 @@ def test_changed_setting_reruns_only_what_depends_on_it(run_a, run_c):
     assert SKIPPED.findall(r.stderr) == ["assets", "render_train", "render_test"]
     for name in ("assets", "render_train", "render_test"):
         assert (run / "stages" / f"{name}.json").read_text() == (a / "stages" / f"{name}.json").read_text()
-    frame = "data/icbin/train_pbr/000000/rgb/000000.png"
+    frame = "data/icbin/train_pbr/000000/rgb/000000.jpg"
     assert (run / frame).stat().st_mtime_ns == (a / frame).stat().st_mtime_ns        # not re-rendered
     assert load_record(run, "train")["input_hash"] != load_record(a, "train")["input_hash"]
     assert "epoch 2/2" in (run / "pipeline.log").read_text()

@@ -38,6 +38,25 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
+def write_bytes(path: str | Path, data: bytes, atomic: bool = True) -> None:
+    """Write ``data`` to ``path``: through a temporary name and a rename (``atomic``), or
+    straight to it (parent folders made when missing). Straight writes are for a caller whose
+    whole folder counts as unfinished until it marks it done (a generated scene:
+    :func:`dltpose.bop.layout.scene_is_complete`); they save the temporary file, the chmod and
+    the rename, which cost as much as encoding a mask PNG."""
+    if atomic:
+        write_bytes_atomic(path, data)
+        return
+    path = Path(path)
+    try:
+        fh = open(path, "wb")
+    except FileNotFoundError:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fh = open(path, "wb")
+    with fh:
+        fh.write(data)
+
+
 def write_text_atomic(path: str | Path, text: str) -> None:
     write_bytes_atomic(path, text.encode("utf-8"))
 

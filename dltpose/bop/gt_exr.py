@@ -1,6 +1,6 @@
 """The per-frame ground-truth EXR of the data contract: ``SCENE/gt/IMID.exr``.
 
-Channels (all H x W, scanline, ZSTD compression, lossless):
+Channels (all H x W, scanline, ZSTD compression at level :data:`ZSTD_LEVEL`, lossless):
 
 | channel | type | meaning |
 | --- | --- | --- |
@@ -24,6 +24,37 @@ from dltpose.errors import BopFormatError
 
 _RADIAL = re.compile(r"^radial\.(\d+)$")
 
+#: The ZSTD level the EXRs are written with. OpenEXR's ZSTD is Blosc2 (byte shuffle + zstd) at a
+#: library-wide level, 5 unless set, which the Python binding does not expose; it is set through
+#: the C function its module exports. Measured on a 640x480 IC-BIN frame (9 channels, 11 MB
+#: raw): level 5 about 190 ms and 2.28 MB, level 4 about 80 ms and 2.30 MB. Levels 1-3 are no
+#: faster here, and their bytes depend on which zstd the process has bound: the binding's zstd
+#: symbols are interposed by any libzstd.so.1 in the global namespace (Mesa's, pulled in when
+#: OpenGL starts, is the system's, or pymeshlab's bundled 1.4.8 when pymeshlab loaded first).
+#: Levels 4 and 5 give the same bytes from zstd 1.4.8, 1.5.4, 1.5.7 and the binding's own copy
+#: (tests/test_datagen_parts.py), so a seed keeps its bytes whatever the process loaded.
+ZSTD_LEVEL = 4
+_zstd_setter: list = []           # the binding's C setter, looked up once (empty: not looked up yet)
+
+
+def _set_zstd_level() -> None:
+    """Set OpenEXR's ZSTD level to :data:`ZSTD_LEVEL`, before every write: the level is
+    process-wide, and Blender (bpy, in the same process with the Cycles renderer) sets its own.
+    A binding without the C function writes at its own default: the same pixels, slower."""
+    if not _zstd_setter:
+        import ctypes
+
+        import OpenEXR
+
+        try:
+            fn = ctypes.CDLL(OpenEXR.__file__).exr_set_default_zstd_compression_level
+            fn.argtypes, fn.restype = [ctypes.c_int], None
+        except (OSError, AttributeError):
+            fn = None
+        _zstd_setter.append(fn)
+    if _zstd_setter[0] is not None:
+        _zstd_setter[0](ZSTD_LEVEL)
+
 
 @dataclass
 class GtFrame:
@@ -35,8 +66,10 @@ class GtFrame:
     nocs: np.ndarray
 
 
-def write_gt_exr(path: str | Path, frame: GtFrame) -> None:
-    """Write one frame's ground truth (see the module docstring), atomically."""
+def write_gt_exr(path: str | Path, frame: GtFrame, atomic: bool = True) -> None:
+    """Write one frame's ground truth (see the module docstring), atomically unless ``atomic``
+    is False (then straight to ``path``, whose folder must exist:
+    :func:`dltpose.bop.fileio.write_bytes` says when that is safe)."""
     import OpenEXR
 
     d = np.ascontiguousarray(frame.depth_mm, dtype=np.float32)
@@ -49,6 +82,11 @@ def write_gt_exr(path: str | Path, frame: GtFrame) -> None:
     for j, a in enumerate("xyz"):
         channels[f"nocs.{a}"] = np.ascontiguousarray(nocs[:, :, j])
     header = {"compression": OpenEXR.ZSTD_COMPRESSION, "type": OpenEXR.scanlineimage}  # lossless, faster than ZIP
+    _set_zstd_level()
+    if not atomic:
+        with OpenEXR.File(header, channels) as f:
+            f.write(str(path))
+        return
     with atomic_path(path) as tmp:
         with OpenEXR.File(header, channels) as f:
             f.write(str(tmp))

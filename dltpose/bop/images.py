@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from dltpose.bop.fileio import write_bytes_atomic
+from dltpose.bop.fileio import write_bytes
 from dltpose.errors import BopFormatError
 
 _UINT16_MAX = 65535
@@ -44,14 +44,19 @@ def read_rgb(path: str | Path) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
-def write_rgb(path: str | Path, rgb: np.ndarray, jpeg_quality: int = 95) -> None:
-    """Write (H, W, 3) uint8 RGB as PNG or JPEG (by extension), atomically."""
+def write_rgb(path: str | Path, rgb: np.ndarray, jpeg_quality: int = 95, atomic: bool = True) -> None:
+    """Write (H, W, 3) uint8 RGB as PNG or JPEG (by extension), atomically unless ``atomic`` is
+    False (:func:`dltpose.bop.fileio.write_bytes`). JPEG keeps full-resolution colour (4:4:4):
+    the usual 4:2:0 chroma subsampling bleeds an object's colour across its silhouette, by up
+    to 126 grey levels on a 640x480 IC-BIN frame at quality 95 (4:4:4: at most 24, mean 1.1;
+    the file 129 instead of 88 KB)."""
     path = Path(path)
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"{path}: expected an (H, W, 3) uint8 RGB image, got {rgb.shape} {rgb.dtype}")
-    params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if path.suffix.lower() in (".jpg", ".jpeg") else None
-    write_bytes_atomic(path, _encode(path, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params))
+    params = ([cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality), cv2.IMWRITE_JPEG_SAMPLING_FACTOR,
+               cv2.IMWRITE_JPEG_SAMPLING_FACTOR_444] if path.suffix.lower() in (".jpg", ".jpeg") else None)
+    write_bytes(path, _encode(path, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), params), atomic)
 
 
 def read_depth(path: str | Path, depth_scale: float) -> np.ndarray:
@@ -78,10 +83,11 @@ def depth_to_png_values(depth_mm: np.ndarray, depth_scale: float, path: str | Pa
     return q.astype(np.uint16)
 
 
-def write_depth(path: str | Path, depth_mm: np.ndarray, depth_scale: float) -> None:
-    """Write depth in mm as a 16-bit PNG of ``round(depth_mm / depth_scale)``, atomically."""
+def write_depth(path: str | Path, depth_mm: np.ndarray, depth_scale: float, atomic: bool = True) -> None:
+    """Write depth in mm as a 16-bit PNG of ``round(depth_mm / depth_scale)``, atomically unless
+    ``atomic`` is False (:func:`dltpose.bop.fileio.write_bytes`)."""
     path = Path(path)
-    write_bytes_atomic(path, _encode(path, depth_to_png_values(depth_mm, depth_scale, path)))
+    write_bytes(path, _encode(path, depth_to_png_values(depth_mm, depth_scale, path)), atomic)
 
 
 def read_mask(path: str | Path) -> np.ndarray:
@@ -144,12 +150,13 @@ def encode_mask_png(mask: np.ndarray) -> bytes:
     return b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", b"".join(parts)) + _png_chunk(b"IEND", b"")
 
 
-def write_mask(path: str | Path, mask: np.ndarray) -> None:
-    """Write an (H, W) bool mask as an 8-bit PNG (255 inside), atomically."""
+def write_mask(path: str | Path, mask: np.ndarray, atomic: bool = True) -> None:
+    """Write an (H, W) bool mask as an 8-bit PNG (255 inside), atomically unless ``atomic`` is
+    False (:func:`dltpose.bop.fileio.write_bytes`)."""
     path = Path(path)
     m = np.asarray(mask)
     if m.ndim != 2 or 0 in m.shape:
         raise ValueError(f"{path}: expected a non-empty (H, W) mask, got shape {m.shape}")
     if path.suffix.lower() != ".png":
         raise BopFormatError(path, None, "masks are written as .png")
-    write_bytes_atomic(path, encode_mask_png(m))
+    write_bytes(path, encode_mask_png(m), atomic)

@@ -60,7 +60,12 @@ def radial_distances(pts_obj: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
     """(P, N_k) distances mm from each object-frame point to each keypoint (N_k, 3) mm."""
     p = np.asarray(pts_obj, dtype=np.float64)
     k = np.asarray(keypoints, dtype=np.float64)
-    return np.sqrt(((p[:, None, :] - k[None, :, :]) ** 2).sum(-1))
+    out = np.empty((len(p), len(k)), dtype=np.float64)
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    for j, (kx, ky, kz) in enumerate(k):     # per keypoint: no (P, N_k, 3) temporary
+        dx, dy, dz = x - kx, y - ky, z - kz
+        out[:, j] = np.sqrt(dx * dx + dy * dy + dz * dz)
+    return out
 
 
 def nocs(pts_obj: np.ndarray, info: ModelInfo) -> np.ndarray:
@@ -106,27 +111,33 @@ def frame_maps(depth_mm: np.ndarray, instance: np.ndarray, K: np.ndarray, poses:
     nk = {len(np.asarray(k)) for k in keypoints.values()}
     if len(nk) != 1:
         raise ValueError(f"every object needs the same number of keypoints, got {sorted(nk)}")
-    radial = np.zeros((H, W, nk.pop()), dtype=dtype)
-    nocs_out = np.zeros((H, W, 3), dtype=dtype)
-    inst = np.asarray(instance)
-    # One pass over the object pixels, grouped by instance, instead of one full-image mask each.
-    rows, cols = np.nonzero(inst)
-    ids = inst[rows, cols]
+    n_k = nk.pop()
+    # One pass over the object pixels with depth (flat row-major indices), grouped by instance,
+    # instead of one full-image mask each; one scatter per map at the end.
+    inst = np.asarray(instance).reshape(-1)
+    lin = np.flatnonzero(inst)
+    ids = inst[lin]
+    z = np.asarray(depth_mm).reshape(-1)[lin].astype(np.float64)
+    ok = (z > 0) & (ids <= len(poses))
+    lin, ids, z = lin[ok], ids[ok], z[ok]
     order = np.argsort(ids, kind="stable")
-    rows, cols, ids = rows[order], cols[order], ids[order]
+    lin, ids, z = lin[order], ids[order], z[order]
     starts = np.searchsorted(ids, np.arange(1, len(poses) + 2))
-    depth = np.asarray(depth_mm, dtype=np.float64)
     K = np.asarray(K, dtype=np.float64)
+    r, c = np.divmod(lin, W)
+    y = (r - K[1, 2]) * z / K[1, 1]
+    x = ((c - K[0, 2]) * z - K[0, 1] * y) / K[0, 0]
+    rad = np.empty((len(lin), n_k), dtype=np.float64)
+    noc = np.empty((len(lin), 3), dtype=np.float64)
     for i, pose in enumerate(poses):
-        r, c = rows[starts[i]:starts[i + 1]], cols[starts[i]:starts[i + 1]]
-        z = depth[r, c]
-        ok = z > 0
-        r, c, z = r[ok], c[ok], z[ok]
-        if len(r) == 0:
+        seg = slice(starts[i], starts[i + 1])
+        if seg.start == seg.stop:
             continue
-        y = (r - K[1, 2]) * z / K[1, 1]
-        x = ((c - K[0, 2]) * z - K[0, 1] * y) / K[0, 0]
-        p = camera_to_object(np.stack([x, y, z], axis=1), pose.R, pose.t_mm)
-        radial[r, c] = radial_distances(p, keypoints[pose.obj_id])
-        nocs_out[r, c] = nocs(p, infos[pose.obj_id])
-    return {"radial": radial, "nocs": nocs_out}
+        p = camera_to_object(np.stack([x[seg], y[seg], z[seg]], axis=1), pose.R, pose.t_mm)
+        rad[seg] = radial_distances(p, keypoints[pose.obj_id])
+        noc[seg] = nocs(p, infos[pose.obj_id])
+    radial = np.zeros((H * W, n_k), dtype=dtype)
+    nocs_out = np.zeros((H * W, 3), dtype=dtype)
+    radial[lin] = rad
+    nocs_out[lin] = noc
+    return {"radial": radial.reshape(H, W, n_k), "nocs": nocs_out.reshape(H, W, 3)}

@@ -224,8 +224,8 @@ def frames_with_gt(split_dir: Path) -> tuple[list[tuple[int, int]], int]:
     scenes = layout.complete_scene_ids(split_dir)
     for sid in scenes:
         sd = layout.scene_dir(split_dir, sid)
-        frames += [(sid, int(p.stem)) for p in sorted((sd / "rgb").glob("*.png")) if p.stem.isdigit()
-                   and layout.gt_exr_path(sd, int(p.stem)).is_file()]
+        ims = {int(p.stem) for ext in (".png", ".jpg") for p in (sd / "rgb").glob("*" + ext) if p.stem.isdigit()}
+        frames += [(sid, im) for im in sorted(ims) if layout.gt_exr_path(sd, im).is_file()]
     return frames, len(scenes)
 
 
