@@ -4,7 +4,7 @@ masks, ``scene_gt.json`` and ``scene_gt_info.json`` instead.
 
 Layout read (BOP)::
 
-    DATASET_DIR/SPLIT/SCENE_ID/rgb/IMID.png
+    DATASET_DIR/SPLIT/SCENE_ID/rgb/IMID.png or .jpg
     DATASET_DIR/SPLIT/SCENE_ID/scene_gt_coco.json       images, annotations (RLE), categories
     DATASET_DIR/SPLIT/SCENE_ID/scene_gt.json, scene_gt_info.json
 

@@ -8,7 +8,7 @@ scene_gt.json, scene_gt_info.json, scene_camera.json}``, ``DIR/DATASET/models/mo
 Per instance with ``visib_fract >= min_visib`` (and at least one visible pixel), a sample is the
 S x S nearest-neighbour crop (:mod:`dltpose.learn.crop`) of the square box around its visible mask:
 
-* input side (augmentable, :mod:`dltpose.learn.augment`): RGB from ``rgb/IMID.png`` and sensor-like
+* input side (augmentable, :mod:`dltpose.learn.augment`): RGB from ``rgb/IMID.png`` or ``.jpg`` and sensor-like
   depth from ``depth/IMID.png`` (quantised, mm), segmented by the object's visible mask (the
   EXR ``instance`` channel == gt_id + 1, which is what ``mask_visib/IMID_GTID.png`` holds);
 * targets (never augmented): from the EXR, on ``target_mask`` = GT visible mask AND EXR depth
