@@ -19,6 +19,7 @@ import json
 import shutil
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +38,7 @@ from dltpose.geometry.dense_maps import frame_maps
 
 DEPTH_SCALE = 0.1      # mm per depth-PNG unit of generated data: 0.1 mm steps up to 6.5 m
 RGB_FORMATS = ("auto", "jpg", "png")
+RGB_EXTENSIONS = tuple("." + f for f in RGB_FORMATS if f != "auto")
 FILE_KINDS = ("rgb", "depth", "exr", "masks")     # the keys of SceneWriter.file_cpu
 
 
@@ -64,8 +66,8 @@ class SceneWriter:
     def __init__(self, scene_dir: Path, scene: Scene, keypoints: dict[int, np.ndarray],
                  infos: dict[int, ModelInfo], categories: dict[int, str], depth_scale: float = DEPTH_SCALE,
                  rgb_ext: str = ".png"):
-        if rgb_ext not in (".png", ".jpg"):
-            raise ValueError(f"rgb_ext must be '.png' or '.jpg', not {rgb_ext!r}")
+        if rgb_ext not in RGB_EXTENSIONS:
+            raise ValueError(f"rgb_ext must be one of {', '.join(RGB_EXTENSIONS)}, not {rgb_ext!r}")
         self.dir = Path(scene_dir)
         if self.dir.exists():
             shutil.rmtree(self.dir)          # an incomplete earlier attempt: redo it from scratch
@@ -96,9 +98,9 @@ class SceneWriter:
             self.file_cpu[kind] += seconds
 
     @staticmethod
-    def _timed(kind: str, fn, *args) -> tuple[str, float]:
+    def _timed(kind: str, write) -> tuple[str, float]:
         t0 = time.thread_time()
-        fn(*args)
+        write()
         return kind, time.thread_time() - t0
 
     def add_frame(self, im_id: int, view: CameraView, images: FrameImages) -> None:
@@ -120,10 +122,11 @@ class SceneWriter:
         self.timings["gt"] += t1 - t0
         self._wait()                                   # bound the work in flight to one frame
         rgb_path = layout.rgb_path(d, im_id, self.rgb_ext)
-        jobs = [("exr", write_gt_exr, layout.gt_exr_path(d, im_id),
-                 GtFrame(depth, instance, maps["radial"], maps["nocs"]), False),
-                ("rgb", write_rgb, rgb_path, images.rgb, 95, False),
-                ("depth", write_depth, layout.depth_path(d, im_id), depth, self.depth_scale, False)]
+        # Straight writes (atomic=False): the scene folder is the unit of atomicity.
+        jobs = [("exr", partial(write_gt_exr, layout.gt_exr_path(d, im_id),
+                                GtFrame(depth, instance, maps["radial"], maps["nocs"]), atomic=False)),
+                ("rgb", partial(write_rgb, rgb_path, images.rgb, atomic=False)),
+                ("depth", partial(write_depth, layout.depth_path(d, im_id), depth, self.depth_scale, atomic=False))]
         infos = []
         pixels = instance_pixels(instance, len(targets))
         shape = instance.shape
@@ -132,8 +135,8 @@ class SceneWriter:
             rows, cols = pixels[k]
             visible = np.zeros(shape, dtype=bool)
             visible[rows, cols] = True
-            jobs += [("masks", write_mask, layout.mask_path(d, im_id, k), full, False),
-                     ("masks", write_mask, layout.mask_path(d, im_id, k, visib=True), visible, False)]
+            jobs += [("masks", partial(write_mask, layout.mask_path(d, im_id, k), full, atomic=False)),
+                     ("masks", partial(write_mask, layout.mask_path(d, im_id, k, visib=True), visible, atomic=False))]
             info = gt_info_from_pixels(full, rows, cols, depth)
             infos.append(info)
             if info.px_count_visib > 0:

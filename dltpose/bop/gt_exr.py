@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -34,26 +35,30 @@ _RADIAL = re.compile(r"^radial\.(\d+)$")
 #: Levels 4 and 5 give the same bytes from zstd 1.4.8, 1.5.4, 1.5.7 and the binding's own copy
 #: (tests/test_datagen_parts.py), so a seed keeps its bytes whatever the process loaded.
 ZSTD_LEVEL = 4
-_zstd_setter: list = []           # the binding's C setter, looked up once (empty: not looked up yet)
+
+
+@lru_cache(maxsize=1)
+def _zstd_setter():
+    """The binding's C setter of its ZSTD level, or None when it has none (it then writes at
+    its own default: the same pixels, slower)."""
+    import ctypes
+
+    import OpenEXR
+
+    try:
+        fn = ctypes.CDLL(OpenEXR.__file__).exr_set_default_zstd_compression_level
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes, fn.restype = [ctypes.c_int], None
+    return fn
 
 
 def _set_zstd_level() -> None:
-    """Set OpenEXR's ZSTD level to :data:`ZSTD_LEVEL`, before every write: the level is
-    process-wide, and Blender (bpy, in the same process with the Cycles renderer) sets its own.
-    A binding without the C function writes at its own default: the same pixels, slower."""
-    if not _zstd_setter:
-        import ctypes
-
-        import OpenEXR
-
-        try:
-            fn = ctypes.CDLL(OpenEXR.__file__).exr_set_default_zstd_compression_level
-            fn.argtypes, fn.restype = [ctypes.c_int], None
-        except (OSError, AttributeError):
-            fn = None
-        _zstd_setter.append(fn)
-    if _zstd_setter[0] is not None:
-        _zstd_setter[0](ZSTD_LEVEL)
+    """Set the binding's process-wide ZSTD level to :data:`ZSTD_LEVEL`. Called before every
+    write (one C call), so that whatever else in the process set the level, ours is used."""
+    fn = _zstd_setter()
+    if fn is not None:
+        fn(ZSTD_LEVEL)
 
 
 @dataclass
