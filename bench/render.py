@@ -10,7 +10,11 @@ file (``rgb_file`` ... ``masks_file``: the writer's threads, which overlap the n
 render), the process's CPU time over all its threads (``cpu_ms``: OpenGL's and the encoders'
 included; two cores give at most 2000 ms of CPU a second), complete frames/s, peak resident
 memory and the growth of resident memory between the end of the first scene and the end of the
-run. With 1 worker everything runs in this process;
+run. ``frames_per_s`` counts every scene; ``steady_frames_per_s`` leaves out each worker's first
+scene, which also pays the worker's one-time costs (Blender's import for physics, the collision
+shapes, the shader compilation), as a long run does: workers x frames / seconds of the workers'
+other scenes. ``warmup_s``: how much longer a worker's first scene took than its frames at the
+steady rate (mean over workers). With 1 worker everything runs in this process;
 with K > 1, scenes go to K spawned worker processes as ``datagen.render --workers K`` does
 (frames/s from the first scene handed out to the last one collected, after every worker has
 started; stage times and memory are then summed / taken over the workers' reports).
@@ -22,7 +26,9 @@ named Cycles settings' seconds per frame and error against a high-sample render 
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import resource
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -60,10 +66,30 @@ def _started(_: int) -> int:
     return 0
 
 
+def steady_rates(scenes: list[dict], workers: int) -> dict:
+    """``steady_frames_per_s`` and ``warmup_s`` (see the module docstring) from per-scene
+    statistics with ``worker`` (an id), ``first`` (the worker's first scene), ``frames`` and
+    ``wall_s``, in the order the scenes finished; NaN when no worker rendered a second scene."""
+    rest = [s for s in scenes if not s["first"]]
+    frames, wall = sum(s["frames"] for s in rest), sum(s["wall_s"] for s in rest)
+    if not rest or wall <= 0:
+        return {"steady_frames_per_s": float("nan"), "warmup_s": float("nan")}
+    per_frame = wall / frames
+    first = [s["wall_s"] - s["frames"] * per_frame for s in scenes if s["first"]]
+    return {"steady_frames_per_s": workers * frames / wall, "warmup_s": sum(first) / len(first)}
+
+
+_RENDERED_IN_THIS_WORKER = [0]
+
+
 def _scene_in_worker(scene_id: int) -> dict:
-    c0 = time.process_time()
+    c0, t0 = time.process_time(), time.perf_counter()
     stats = runners.render_in_pool_worker(scene_id)
+    stats["wall_s"] = time.perf_counter() - t0
     stats["cpu_s"] = time.process_time() - c0
+    stats["worker"] = os.getpid()
+    stats["first"] = _RENDERED_IN_THIS_WORKER[0] == 0
+    _RENDERED_IN_THIS_WORKER[0] += 1
     stats["rss_mb"] = rss_mb()
     stats["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return stats
@@ -78,17 +104,21 @@ def run_pool(renderer: str, frames: int, frames_per_scene: int, image_scale: flo
     job = Job("icbin", None, str(out), "train_pbr", 0, frames_per_scene, renderer, options, image_scale)
     n_scenes = -(-frames // frames_per_scene)
     totals = dict.fromkeys(COLUMNS, 0.0)
-    done, peak = 0, 0.0
-    with mp.get_context("spawn").Pool(workers, initializer=runners.init_pool_worker, initargs=(job,)) as pool:
-        pool.map(_started, range(workers), chunksize=1)
-        t0 = time.perf_counter()
-        for stats in pool.imap_unordered(_scene_in_worker, range(n_scenes)):
-            done += stats["frames"]
-            peak = max(peak, stats["peak_rss_mb"])
-            add_stats(totals, stats)
-        wall = time.perf_counter() - t0
+    done, peak, scenes = 0, 0.0, []
+    try:
+        with mp.get_context("spawn").Pool(workers, initializer=runners.init_pool_worker, initargs=(job,)) as pool:
+            pool.map(_started, range(workers), chunksize=1)
+            t0 = time.perf_counter()
+            for stats in pool.imap_unordered(_scene_in_worker, range(n_scenes)):
+                done += stats["frames"]
+                peak = max(peak, stats["peak_rss_mb"])
+                add_stats(totals, stats)
+                scenes.append(stats)
+            wall = time.perf_counter() - t0
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
     row = {"renderer": renderer, "workers": workers, "frames": done, "scenes": n_scenes,
-           "size": f"{camera.width}x{camera.height}", "frames_per_s": done / wall}
+           "size": f"{camera.width}x{camera.height}", "frames_per_s": done / wall, **steady_rates(scenes, workers)}
     row.update({f"{k}_ms": 1000 * v / done for k, v in totals.items()})
     row["peak_rss_mb"] = peak
     row["rss_growth_mb"] = float("nan")
@@ -104,25 +134,28 @@ def run(renderer: str, frames: int, frames_per_scene: int, image_scale: float, o
     camera = scaled_camera(source.preset.camera, image_scale)
     prepare_dataset_dir(source, out / "icbin", camera, None, 0)
     job = Job("icbin", None, str(out), "train_pbr", 0, frames_per_scene, renderer, options, image_scale)
-    worker = SceneWorker(job)
     totals = dict.fromkeys(COLUMNS, 0.0)
-    done = 0
+    done, scenes = 0, []
     rss_first = None
-    t0 = time.perf_counter()
-    scene_id = 0
-    while done < frames:
-        c0 = time.process_time()
-        stats = worker.render_scene(scene_id)
-        stats["cpu_s"] = time.process_time() - c0
-        add_stats(totals, stats)
-        done += stats["frames"]
-        scene_id += 1
-        if rss_first is None:
-            rss_first = rss_mb()
-    wall = time.perf_counter() - t0
-    worker.close()
-    row = {"renderer": renderer, "workers": 1, "frames": done, "scenes": scene_id,
-           "size": f"{camera.width}x{camera.height}", "frames_per_s": done / wall}
+    try:
+        worker = SceneWorker(job)
+        t0 = time.perf_counter()
+        while done < frames:
+            c0, s0 = time.process_time(), time.perf_counter()
+            stats = worker.render_scene(len(scenes))
+            stats.update(cpu_s=time.process_time() - c0, wall_s=time.perf_counter() - s0, worker=0,
+                         first=not scenes)
+            add_stats(totals, stats)
+            done += stats["frames"]
+            scenes.append(stats)
+            if rss_first is None:
+                rss_first = rss_mb()
+        wall = time.perf_counter() - t0
+        worker.close()
+    finally:
+        shutil.rmtree(out, ignore_errors=True)
+    row = {"renderer": renderer, "workers": 1, "frames": done, "scenes": len(scenes),
+           "size": f"{camera.width}x{camera.height}", "frames_per_s": done / wall, **steady_rates(scenes, 1)}
     row.update({f"{k}_ms": 1000 * v / done for k, v in totals.items()})
     row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     row["rss_growth_mb"] = rss_mb() - rss_first
@@ -148,7 +181,7 @@ def main() -> None:
     with quiet_stdout(args.json):          # Blender prints to file descriptor 1: keep --json's stdout JSON
         rows, extra = measure(args, counts)
     emit("datagen per-frame cost (IC-BIN preset; stage ms summed over workers)",
-         ["renderer", "workers", "size", "frames", "scenes", "frames_per_s", "sample_ms", "physics_ms", "views_ms",
+         ["renderer", "workers", "size", "frames", "scenes", "frames_per_s", "steady_frames_per_s", "warmup_s", "sample_ms", "physics_ms", "views_ms",
           "render_ms", "gt_ms", "write_ms", *(f"{k}_file_ms" for k in FILE_KINDS), "cpu_ms", "peak_rss_mb",
           "rss_growth_mb"], rows, args.json,
          **({k: extra[k] for k in ("cycles_vs_bare", "cycles_settings")} if extra and args.json else {}))

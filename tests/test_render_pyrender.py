@@ -191,6 +191,57 @@ def test_object_index_and_depth_lie_on_each_objects_own_surface():
     assert f.object_index.max() == len(objects)
 
 
+def test_provoking_layout_gives_every_triangle_a_vertex_of_its_own():
+    from datagen.renderers.pyrender.build import provoking_layout
+    # A tetrahedron: 4 triangles over 4 vertices. Triangle 0 takes vertex 0 (a first use), 1
+    # takes vertex 3, 2 and 3 use only vertices seen before and get copies of their last corner.
+    F = np.array([[0, 1, 2], [0, 3, 1], [1, 3, 2], [2, 3, 0]])
+    src, G, tri_of = provoking_layout(F, 4)
+    assert src.tolist() == [0, 1, 2, 3, 2, 0]
+    assert G.tolist() == [[1, 2, 0], [1, 0, 3], [1, 3, 4], [2, 3, 5]]
+    assert tri_of.tolist() == [0, 4, 4, 1, 2, 3]          # 4 (the row count): provoking for no one
+    # Same triangles (corners of src), same rows, same winding (a cyclic rotation of each row).
+    for f, g in zip(F, src[G]):
+        assert any(np.array_equal(np.roll(f, -k), g) for k in range(3))
+    assert len(np.unique(G[:, 2])) == len(G)
+
+
+def test_target_depth_is_the_float64_intersection_with_its_mesh():
+    """The targets' depth is the ray's intersection with the triangle each pixel sees (exact
+    depth, by the triangle the geometry pass names): equal to an independent float64 ray cast to
+    within float32 rounding, where interpolating the depth is off by about 1e-4 mm."""
+    src = open_dataset("icbin")
+    m = load_model(src.model_path(1))
+    T = pose(rot([1, 0.3, 0.2], 65), (5.0, -3.0, 420.0))
+    cup = SceneObject("cup", "target", T, GREY, obj_id=1, mesh_path=src.model_path(1))
+    f = renderer().render(scene_of([cup]), CameraView(np.eye(3), np.zeros(3)))
+    v, u = np.nonzero(f.object_index == 1)
+    assert len(v) > 1500
+    pick = np.random.default_rng(3).choice(len(v), 400, replace=False)
+    v, u = v[pick], u[pick]
+    d = np.stack([(u - CAM.cx) / CAM.fx, (v - CAM.cy) / CAM.fy, np.ones(len(u))], 1)
+    # Moller-Trumbore against every triangle, in the camera frame, float64.
+    W = np.asarray(m.vertices, np.float64) @ T[:3, :3].T + T[:3, 3]
+    a, b, c = (W[np.asarray(m.faces)[:, i]] for i in range(3))
+    e1, e2 = b - a, c - a
+    p = np.cross(d[:, None, :], e2[None])
+    det = np.einsum("tk,ptk->pt", e1, p)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s_ = -a[None]
+        bu = np.einsum("ptk,ptk->pt", np.broadcast_to(s_, p.shape), p) / det
+        q = np.cross(np.broadcast_to(s_, p.shape), e1[None])
+        bv = np.einsum("pk,ptk->pt", d, q) / det
+        z = np.einsum("tk,ptk->pt", e2, q) / det          # ray parameter = camera z (d_z = 1)
+    hit = (bu >= 0) & (bv >= 0) & (bu + bv <= 1) & (z > 0)
+    z_true = np.where(hit, z, np.inf).min(1)
+    got = f.depth_mm[v, u].astype(np.float64)
+    ulp = np.spacing(np.float32(z_true)).astype(np.float64)
+    # A pixel centre within the rasteriser's snapping (1/256 px) of an edge may be given the
+    # triangle beside it: its plane then meets the ray a hair away.
+    assert np.mean(np.abs(got - z_true) <= ulp) >= 0.99
+    assert np.abs(got - z_true).max() < 0.01
+
+
 # --- full masks -------------------------------------------------------------------------------------
 
 def test_full_masks_are_unoccluded_silhouettes_equal_to_rendering_alone():

@@ -56,13 +56,16 @@ MAX_TEXTURE_PX = 1024    # longer side of a photographed map as uploaded: 2K map
 
 @dataclass
 class Geometry:
-    """One uploaded mesh: a pyrender Mesh with one primitive, its model-frame AABB and hull (mm)."""
+    """One uploaded mesh: a pyrender Mesh with one primitive, its model-frame AABB and hull (mm),
+    and ``triangle_of_vertex`` (V,) int64: the row of the primitive's index buffer whose provoking
+    vertex each vertex is, F (the row count) for none (:func:`provoking_layout`)."""
     pmesh: object
     prim: object
     lo: np.ndarray
     hi: np.ndarray
     hull: np.ndarray
     closed: bool            # watertight, consistently wound outwards: back faces may be culled
+    triangle_of_vertex: np.ndarray
 
 
 @dataclass
@@ -133,6 +136,39 @@ def crease_normals(vertices: np.ndarray, faces: np.ndarray, angle_deg: float = 3
     key = np.concatenate([cv[:, None].astype(np.float64), np.round(n * 1e4)], axis=1)
     _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
     return cv[first], n[first], inverse.reshape(-1, 3)
+
+
+def provoking_layout(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A vertex layout in which every triangle's last corner, OpenGL's provoking vertex, is a
+    vertex no other triangle has as its last corner, so that a flat varying of ``gl_VertexID``
+    names the triangle drawn. (``gl_PrimitiveID`` in a fragment shader makes llvmpipe assemble
+    primitives one by one: a 4,608-triangle cup cost 1.09 ms a draw against 0.48 ms this way,
+    although the vertices double.)
+
+    A triangle's provoking vertex is the first of its corners that no earlier triangle uses; a
+    triangle whose corners all appear in earlier ones gets a copy of its last corner (about half
+    the triangles of a closed mesh). Triangles keep their rows and their winding (corners
+    rotated cyclically). Returns ``source`` (V',):
+    the input vertex each output vertex copies (the first ``n_vertices`` are the inputs
+    themselves), ``faces`` (F, 3) in output vertices, and ``triangle_of_vertex`` (V',) int64: the
+    row whose provoking vertex each output vertex is, F for none."""
+    F = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    n_f = len(F)
+    claimed = np.zeros(F.size, dtype=bool)
+    if n_f:
+        claimed[np.unique(F.ravel(), return_index=True)[1]] = True      # each vertex's first corner
+    claimed = claimed.reshape(-1, 3)
+    has = claimed.any(axis=1)
+    slot = np.where(has, np.argmax(claimed, axis=1), 2)
+    lonely = np.flatnonzero(~has)
+    F = F.copy()
+    source = np.concatenate([np.arange(n_vertices, dtype=np.int64), F[lonely, 2]])
+    F[lonely, 2] = n_vertices + np.arange(len(lonely))
+    shift = (slot + 1) % 3                       # the chosen corner moves to position 2
+    F = np.take_along_axis(F, (np.arange(3)[None, :] + shift[:, None]) % 3, axis=1)
+    triangle_of_vertex = np.full(len(source), n_f, dtype=np.int64)
+    triangle_of_vertex[F[:, 2]] = np.arange(n_f)
+    return source, F, triangle_of_vertex
 
 
 def hull_points(vertices: np.ndarray) -> np.ndarray:
@@ -269,11 +305,14 @@ class SceneBuilder:
             uv = uv.astype(np.float32)
             tan[:, :3] = tan[:, :3] @ T[:3, :3]              # world -> model frame (the shader applies M)
             tan = tan.astype(np.float32) if tangents else None
+        src, F, triangle_of_vertex = provoking_layout(F, len(V))
+        V, N = V[src], N[src]
+        col, uv, tan = (None if a is None else a[src] for a in (col, uv, tan))
         prim = pr.Primitive(positions=V.astype(np.float32), normals=N.astype(np.float32), tangents=tan,
                             indices=F.astype(np.uint32), color_0=col, texcoord_0=uv,
                             material=pr.MetallicRoughnessMaterial(), mode=pr.constants.GLTF.TRIANGLES)
         pmesh = pr.Mesh([prim])
-        return Geometry(pmesh, prim, V.min(0), V.max(0), hull_points(V), closed)
+        return Geometry(pmesh, prim, V.min(0), V.max(0), hull_points(V), closed, triangle_of_vertex)
 
     def cull_back_faces(self, V: np.ndarray, F: np.ndarray) -> bool:
         """Whether back faces of this mesh can be skipped: ``double_sided`` False (always) or

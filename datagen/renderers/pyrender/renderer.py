@@ -151,7 +151,8 @@ class PyrenderRenderer:
         # The targets' depth (what their ground-truth maps are computed from) in float64 from the
         # triangle each pixel sees: the same at the same pose however the pose was composed.
         depth = exact_depth(depth, object_index, triangle, self.camera.K,
-                            [(it.index + 1, it.geo.prim.positions, it.geo.prim.indices, T_by_item[id(it)])
+                            [(it.index + 1, it.geo.prim.positions, it.geo.prim.indices, T_by_item[id(it)],
+                              it.geo.triangle_of_vertex)
                              for it in built.targets if in_view_by_item[id(it)]])
         t["seg"] = time.perf_counter() - t0
 
@@ -244,13 +245,14 @@ class PyrenderRenderer:
         GL.glDrawElementsInstanced(prim.mode, prim.indices.size, GL.GL_UNSIGNED_INT, ctypes.c_void_p(0), 1)
         prim._unbind()
 
-    def _seg_program(self, prim) -> Uniforms:
-        """The geometry program (:data:`.shaders.GEOM_FS`) for this primitive's vertex layout (cached)."""
-        key = ("geom", int(prim.buf_flags))
+    def _seg_program(self, prim, coverage_only: bool = False) -> Uniforms:
+        """The geometry program (:data:`.shaders.GEOM_FS`) for this primitive's vertex layout,
+        with ``coverage_only`` its flat colour alone (cached)."""
+        key = ("geom", int(prim.buf_flags), coverage_only)
         u = self._programs.get(key)
         if u is None:
-            u = self._programs[key] = Uniforms(self._gl, compile_program(self._gl, GEOM_VS, GEOM_FS,
-                                                                         geom_defines(prim.buf_flags)))
+            u = self._programs[key] = Uniforms(self._gl, compile_program(
+                self._gl, GEOM_VS, GEOM_FS, geom_defines(prim.buf_flags, coverage_only)))
             self._own_programs.append(u.pid)
         return u
 
@@ -324,7 +326,7 @@ class PyrenderRenderer:
     def _read_ids(self, attachment):
         """object_index, depth_mm and triangle from this module's framebuffer: the 24-bit index
         colour of ``attachment``, the float32 camera depth of attachment 2 (0 where no object) and
-        the triangle index of attachment 3."""
+        the triangle drawn of attachment 3 (its provoking vertex's index)."""
         GL = self._gl
         W, H = self.W, self.H
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, self._fbo[0])
@@ -389,7 +391,7 @@ class PyrenderRenderer:
                 it = targets[k]
                 GL.glViewport(x - u0, y - (H - v0 - h), W, H)   # image GL row H-v0-h -> atlas row y
                 GL.glScissor(x, y, w, h)
-                u = self._seg_program(it.geo.prim)
+                u = self._seg_program(it.geo.prim, coverage_only=True)
                 if u is not current:
                     u.bind()
                     u.mat4("V", V)
@@ -458,7 +460,7 @@ class PyrenderRenderer:
             GL.glCullFace(GL.GL_FRONT)
             current = None
             for it in built.items:
-                u = self._seg_program(it.geo.prim)
+                u = self._seg_program(it.geo.prim, coverage_only=True)
                 if u is not current:
                     u.bind()
                     u.mat4("V", V)

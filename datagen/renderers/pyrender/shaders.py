@@ -20,7 +20,10 @@ pass (so the same coverage), a flat colour (the object index, or white for the m
 third attachment (float32) the camera depth z (mm) interpolated perspective-correctly (exact for a
 planar triangle up to float32 rounding, about 1e-7 relative, where the 24-bit depth buffer's
 resolution is z^2 / znear * 2^-24: 0.02 mm at 1 m with a 10 mm near plane) and on a fourth
-(uint32) the triangle drawn, from which :mod:`.exact_depth` computes the targets' depth in float64. Both
+(uint32) the triangle drawn, as the index of its provoking vertex (``gl_VertexID`` of the last
+corner, flat; :func:`.build.provoking_layout` gives every triangle its own), from which
+:mod:`.exact_depth` computes the targets' depth in float64. With ``COVERAGE_ONLY`` (the masks,
+the shadow maps) only the flat colour is written. Both
 programs get their uniforms through :class:`Uniforms`. ``GL`` arguments are PyOpenGL's ``OpenGL.GL`` module, imported by the
 renderer once the platform is set.
 """
@@ -53,7 +56,9 @@ uniform mat3 N;
 out vec3 frag_position;
 out vec3 frag_normal;
 out float cam_z;
+flat out uint provoking;            // the triangle's provoking vertex: names it (build.provoking_layout)
 void main() {
+    provoking = uint(gl_VertexID);
     frag_position = (M * vec4(position, 1.0)).xyz;
     cam_z = -(V * (M * inst_m * vec4(position, 1.0))).z;   // as GEOM_VS: the same camera depth
     frag_normal = N * normal;
@@ -109,10 +114,11 @@ uniform int n_shadow;
 #endif
 uniform vec3 index_color;
 in float cam_z;
+flat in uint provoking;
 layout(location = 0) out vec4 frag_color;
 layout(location = 1) out vec4 frag_index;         // the seg pass's colour, for the fused pass
 layout(location = 2) out float frag_z;            // the seg pass's camera depth, for the fused pass
-layout(location = 3) out uint frag_triangle;      // and the triangle drawn (its exact depth: exact_depth.py)
+layout(location = 3) out uint frag_triangle;      // and the triangle drawn, by its provoking vertex (exact_depth.py)
 const float PI = 3.141592653589793;
 
 vec3 srgb_to_linear(vec3 c) {
@@ -197,7 +203,7 @@ void main() {
     frag_color = vec4(linear_to_srgb(color), 1.0);
     frag_index = vec4(index_color, 1.0);
     frag_z = cam_z;
-    frag_triangle = uint(gl_PrimitiveID);
+    frag_triangle = provoking;
 }
 """
 
@@ -207,9 +213,15 @@ layout(location = INST_M_LOC) in mat4 inst_m;
 uniform mat4 M;
 uniform mat4 V;
 uniform mat4 P;
+#ifndef COVERAGE_ONLY
 out float cam_z;
+flat out uint provoking;
+#endif
 void main() {
+#ifndef COVERAGE_ONLY
     cam_z = -(V * (M * inst_m * vec4(position, 1.0))).z;
+    provoking = uint(gl_VertexID);
+#endif
     mat4 light_matrix = P * V;          // as PBR_VS and pyrender's segmentation.vert: the same coverage
     gl_Position = light_matrix * M * inst_m * vec4(position, 1.0);
 }
@@ -217,24 +229,33 @@ void main() {
 
 GEOM_FS = """#version 330 core
 uniform vec3 color;
-in float cam_z;
 layout(location = 0) out vec4 frag_index;
+#ifndef COVERAGE_ONLY
+in float cam_z;
+flat in uint provoking;
 layout(location = 2) out float frag_z;
 layout(location = 3) out uint frag_triangle;
+#endif
 void main() {
     frag_index = vec4(color, 1.0);
+#ifndef COVERAGE_ONLY
     frag_z = cam_z;
-    frag_triangle = uint(gl_PrimitiveID);
+    frag_triangle = provoking;
+#endif
 }
 """
 
 
 class Uniforms:
     """A shader program (GL id) with its uniform locations cached (pyrender's ``set_uniform``
-    looks each one up on every call)."""
+    looks each one up on every call). The setters call PyOpenGL's raw entry points, without its
+    per-call wrapper and error check (a 4 x 4 matrix: about 10 us against 29 us; a frame sets a
+    few hundred); a GL error they raise surfaces at the next checked call."""
 
     def __init__(self, GL, program_id: int):
+        from OpenGL.raw.GL.VERSION import GL_2_0
         self.GL, self.pid, self.loc = GL, int(program_id), {}
+        self._raw = GL_2_0
 
     def bind(self) -> None:
         self.GL.glUseProgram(self.pid)
@@ -246,30 +267,30 @@ class Uniforms:
         return loc
 
     def mat4(self, name: str, M: np.ndarray) -> None:
-        self.GL.glUniformMatrix4fv(self._l(name), 1, self.GL.GL_TRUE, np.ascontiguousarray(M, dtype=np.float32))
+        self._raw.glUniformMatrix4fv(self._l(name), 1, True, np.ascontiguousarray(M, dtype=np.float32))
 
     def mat3(self, name: str, M: np.ndarray) -> None:
-        self.GL.glUniformMatrix3fv(self._l(name), 1, self.GL.GL_TRUE, np.ascontiguousarray(M, dtype=np.float32))
+        self._raw.glUniformMatrix3fv(self._l(name), 1, True, np.ascontiguousarray(M, dtype=np.float32))
 
     def vec3(self, name: str, v) -> None:
-        self.GL.glUniform3f(self._l(name), float(v[0]), float(v[1]), float(v[2]))
+        self._raw.glUniform3f(self._l(name), float(v[0]), float(v[1]), float(v[2]))
 
     def vec4(self, name: str, v) -> None:
-        self.GL.glUniform4f(self._l(name), float(v[0]), float(v[1]), float(v[2]), float(v[3]))
+        self._raw.glUniform4f(self._l(name), float(v[0]), float(v[1]), float(v[2]), float(v[3]))
 
     def vec3s(self, name: str, a: np.ndarray) -> None:
         if len(a):
-            self.GL.glUniform3fv(self._l(name), len(a), np.ascontiguousarray(a, dtype=np.float32))
+            self._raw.glUniform3fv(self._l(name), len(a), np.ascontiguousarray(a, dtype=np.float32))
 
     def vec2s(self, name: str, a: np.ndarray) -> None:
         if len(a):
-            self.GL.glUniform2fv(self._l(name), len(a), np.ascontiguousarray(a, dtype=np.float32))
+            self._raw.glUniform2fv(self._l(name), len(a), np.ascontiguousarray(a, dtype=np.float32))
 
     def float1(self, name: str, x: float) -> None:
-        self.GL.glUniform1f(self._l(name), float(x))
+        self._raw.glUniform1f(self._l(name), float(x))
 
     def int1(self, name: str, x: int) -> None:
-        self.GL.glUniform1i(self._l(name), int(x))
+        self._raw.glUniform1i(self._l(name), int(x))
 
 
 def compile_program(GL, vs: str, fs: str, defines: dict) -> int:
@@ -300,10 +321,14 @@ def compile_program(GL, vs: str, fs: str, defines: dict) -> int:
     return pid
 
 
-def geom_defines(buf_flags: int) -> dict:
-    """The ``#define`` of the geometry program for a primitive's vertex layout (:func:`pbr_defines`'
-    instance-matrix location)."""
-    return {"INST_M_LOC": pbr_defines(buf_flags, (0, 0, 0), False)["INST_M_LOC"]}
+def geom_defines(buf_flags: int, coverage_only: bool = False) -> dict:
+    """The ``#define``s of the geometry program for a primitive's vertex layout (:func:`pbr_defines`'
+    instance-matrix location); ``coverage_only``: the flat colour alone (the masks and the shadow
+    maps), without the depth and triangle outputs."""
+    defines = {"INST_M_LOC": pbr_defines(buf_flags, (0, 0, 0), False)["INST_M_LOC"]}
+    if coverage_only:
+        defines["COVERAGE_ONLY"] = 1
+    return defines
 
 
 def pbr_defines(buf_flags: int, light_counts: tuple[int, int, int], shadows: bool) -> dict:
