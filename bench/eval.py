@@ -95,12 +95,17 @@ def main() -> None:
     ap.add_argument("--workers", default="1,2")
     ap.add_argument("--naive", type=int, default=40, help="estimates for the naive loop (default 40)")
     args = ap.parse_args()
-    root = args.data or Path(tempfile.mkdtemp(prefix="bench_eval_"))
+    with tempfile.TemporaryDirectory(prefix="bench_eval_") as tmp:      # removed at the end, also on errors
+        run(args, Path(tmp))
+
+
+def run(args, tmp: Path) -> None:
+    root = args.data or tmp / "data"
     if args.data is None:
         make_split(root)
     dataset_dir = root / "icbin"
     ests = make_estimates(dataset_dir)
-    csv = Path(tempfile.mkdtemp(prefix="bench_eval_res_")) / "bench_icbin-test.csv"
+    csv = tmp / "bench_icbin-test.csv"
     save_results(csv, ests)
     rows = []
     for w in (int(x) for x in args.workers.split(",")):

@@ -91,10 +91,6 @@ def trained_rows(run: Path, root: Path, n_images: int, device: torch.device) -> 
 
 
 def main() -> None:
-    from dltpose.learn.samples import InstanceDataset
-    from dltpose.infer import load_surfaces, pose_from_radial
-    from dltpose.learn.network import RadialNet
-
     ap = parser(__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path)
     ap.add_argument("--backbones", default="resnet18,resnet152")
@@ -103,8 +99,17 @@ def main() -> None:
     ap.add_argument("--crop", type=int, default=128)
     ap.add_argument("--run", type=Path, help="also time the pose stage on this training run's networks' outputs")
     args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench_infer_") as tmp:     # removed at the end, also on errors
+        run(args, Path(tmp))
+
+
+def run(args, tmp: Path) -> None:
+    from dltpose.infer import load_surfaces, pose_from_radial
+    from dltpose.learn.network import RadialNet
+    from dltpose.learn.samples import InstanceDataset
+
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    root = args.data or Path(tempfile.mkdtemp(prefix="bench_infer_"))
+    root = args.data or tmp
     if args.data is None:
         make_split(root)
     ds = InstanceDataset(root / "icbin", "test", crop_size=args.crop)

@@ -25,7 +25,8 @@ Passes per frame (timings keys), in :mod:`.renderer`
   buffer only decides which surface is in front; the depth is that fragment's camera z, written
   as float32 to a third attachment (perspective-correct, so exact on a planar triangle up to
   float32 rounding, about 1e-7 relative), and for the targets' pixels the exact float64
-  intersection with the triangle drawn there (its index on a fourth attachment; :mod:`.exact_depth`). pyrender's own ``RenderFlags.SEG`` path renders into
+  intersection with the triangle drawn there (named on a fourth attachment by its provoking
+  vertex, :func:`.build.provoking_layout`; :mod:`.exact_depth`). pyrender's own ``RenderFlags.SEG`` path renders into
   its 4x multisampled framebuffer and linearises depth in float32; it is not used.
 * ``masks``: every target alone (``full_masks``). Its crop (its convex hull's vertices projected
   with K, 1 px margin, clipped to the image; the whole image when it reaches behind the near
