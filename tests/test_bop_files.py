@@ -136,6 +136,29 @@ def test_depth_png_stores_mm_over_depth_scale(tmp_path):
     assert not (tmp_path / "d2.png").exists()
 
 
+def test_depth_png_encoder_is_standard_png(rng):
+    """The depth encoder's filtered rows, written out by hand for a 2 x 2 image, and real-sized
+    images that libpng (OpenCV) and Pillow decode to the exact values."""
+    import io
+    import zlib
+
+    from PIL import Image
+
+    from dltpose.bop.images import encode_depth_png
+    data = encode_depth_png(np.array([[1, 258], [3, 256]], np.uint16))
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and data[12:16] == b"IHDR"
+    assert data[16:29] == bytes([0, 0, 0, 2, 0, 0, 0, 2, 16, 0, 0, 0, 0])      # 2 x 2, 16-bit grey
+    idat_len = int.from_bytes(data[33:37], "big")
+    # Rows big-endian, each after its filter byte 2 (Up): row 1 minus row 0, byte by byte mod 256.
+    assert zlib.decompress(data[41:41 + idat_len]) == bytes([2, 0, 1, 1, 2, 2, 0, 2, 0, 254])
+    smooth = (3000 + 40 * np.add.outer(np.arange(120), np.arange(160)) % 60000).astype(np.uint16)
+    for img in (rng.integers(0, 65536, (37, 53), dtype=np.uint16), smooth, np.zeros((5, 7), np.uint16)):
+        png = encode_depth_png(img)
+        dec = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)
+        assert dec.dtype == np.uint16 and np.array_equal(dec, img)
+        assert np.array_equal(np.array(Image.open(io.BytesIO(png))).astype(np.uint16), img)
+
+
 def test_mask_and_rgb_round_trip(tmp_path, rng):
     mask = rng.random((48, 64)) > 0.5
     p = tmp_path / "mask_visib" / "000003_000001.png"
