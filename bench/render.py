@@ -25,8 +25,8 @@ named Cycles settings' seconds per frame and error against a high-sample render 
 """
 from __future__ import annotations
 
+import itertools
 import multiprocessing as mp
-import os
 import resource
 import shutil
 import tempfile
@@ -68,8 +68,8 @@ def _started(_: int) -> int:
 
 def steady_rates(scenes: list[dict], workers: int) -> dict:
     """``steady_frames_per_s`` and ``warmup_s`` (see the module docstring) from per-scene
-    statistics with ``worker`` (an id), ``first`` (the worker's first scene), ``frames`` and
-    ``wall_s``, in the order the scenes finished; NaN when no worker rendered a second scene."""
+    statistics with ``first`` (the worker's first scene), ``frames`` and ``wall_s``; NaN when no
+    worker rendered a second scene."""
     rest = [s for s in scenes if not s["first"]]
     frames, wall = sum(s["frames"] for s in rest), sum(s["wall_s"] for s in rest)
     if not rest or wall <= 0:
@@ -79,7 +79,7 @@ def steady_rates(scenes: list[dict], workers: int) -> dict:
     return {"steady_frames_per_s": workers * frames / wall, "warmup_s": sum(first) / len(first)}
 
 
-_RENDERED_IN_THIS_WORKER = [0]
+_SCENES_IN_THIS_WORKER = itertools.count()
 
 
 def _scene_in_worker(scene_id: int) -> dict:
@@ -87,79 +87,65 @@ def _scene_in_worker(scene_id: int) -> dict:
     stats = runners.render_in_pool_worker(scene_id)
     stats["wall_s"] = time.perf_counter() - t0
     stats["cpu_s"] = time.process_time() - c0
-    stats["worker"] = os.getpid()
-    stats["first"] = _RENDERED_IN_THIS_WORKER[0] == 0
-    _RENDERED_IN_THIS_WORKER[0] += 1
+    stats["first"] = next(_SCENES_IN_THIS_WORKER) == 0
     stats["rss_mb"] = rss_mb()
     stats["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return stats
 
 
-def run_pool(renderer: str, frames: int, frames_per_scene: int, image_scale: float, options: dict,
-             workers: int) -> dict:
-    out = Path(tempfile.mkdtemp(prefix=f"bench_render_{renderer}_"))
-    source = open_dataset("icbin")
-    camera = scaled_camera(source.preset.camera, image_scale)
-    prepare_dataset_dir(source, out / "icbin", camera, None, 0)
-    job = Job("icbin", None, str(out), "train_pbr", 0, frames_per_scene, renderer, options, image_scale)
-    n_scenes = -(-frames // frames_per_scene)
-    totals = dict.fromkeys(COLUMNS, 0.0)
-    done, peak, scenes = 0, 0.0, []
-    try:
-        with mp.get_context("spawn").Pool(workers, initializer=runners.init_pool_worker, initargs=(job,)) as pool:
-            pool.map(_started, range(workers), chunksize=1)
-            t0 = time.perf_counter()
-            for stats in pool.imap_unordered(_scene_in_worker, range(n_scenes)):
-                done += stats["frames"]
-                peak = max(peak, stats["peak_rss_mb"])
-                add_stats(totals, stats)
-                scenes.append(stats)
-            wall = time.perf_counter() - t0
-    finally:
-        shutil.rmtree(out, ignore_errors=True)
-    row = {"renderer": renderer, "workers": workers, "frames": done, "scenes": n_scenes,
-           "size": f"{camera.width}x{camera.height}", "frames_per_s": done / wall, **steady_rates(scenes, workers)}
-    row.update({f"{k}_ms": 1000 * v / done for k, v in totals.items()})
-    row["peak_rss_mb"] = peak
-    row["rss_growth_mb"] = float("nan")
-    return row
-
-
 def run(renderer: str, frames: int, frames_per_scene: int, image_scale: float, options: dict,
         workers: int = 1) -> dict:
-    if workers > 1:
-        return run_pool(renderer, frames, frames_per_scene, image_scale, options, workers)
+    """One row of the table: ``frames`` (whole scenes) of the IC-BIN preset rendered into a
+    temporary folder, removed afterwards."""
     out = Path(tempfile.mkdtemp(prefix=f"bench_render_{renderer}_"))
-    source = open_dataset("icbin")
-    camera = scaled_camera(source.preset.camera, image_scale)
-    prepare_dataset_dir(source, out / "icbin", camera, None, 0)
-    job = Job("icbin", None, str(out), "train_pbr", 0, frames_per_scene, renderer, options, image_scale)
-    totals = dict.fromkeys(COLUMNS, 0.0)
-    done, scenes = 0, []
-    rss_first = None
     try:
-        worker = SceneWorker(job)
-        t0 = time.perf_counter()
-        while done < frames:
-            c0, s0 = time.process_time(), time.perf_counter()
-            stats = worker.render_scene(len(scenes))
-            stats.update(cpu_s=time.process_time() - c0, wall_s=time.perf_counter() - s0, worker=0,
-                         first=not scenes)
-            add_stats(totals, stats)
-            done += stats["frames"]
-            scenes.append(stats)
-            if rss_first is None:
-                rss_first = rss_mb()
-        wall = time.perf_counter() - t0
-        worker.close()
+        source = open_dataset("icbin")
+        camera = scaled_camera(source.preset.camera, image_scale)
+        prepare_dataset_dir(source, out / "icbin", camera, None, 0)
+        job = Job("icbin", None, str(out), "train_pbr", 0, frames_per_scene, renderer, options, image_scale)
+        scenes, wall, extra = (_in_pool(job, frames, workers) if workers > 1 else _in_process(job, frames))
     finally:
         shutil.rmtree(out, ignore_errors=True)
-    row = {"renderer": renderer, "workers": 1, "frames": done, "scenes": len(scenes),
-           "size": f"{camera.width}x{camera.height}", "frames_per_s": done / wall, **steady_rates(scenes, 1)}
+    totals = dict.fromkeys(COLUMNS, 0.0)
+    for stats in scenes:
+        add_stats(totals, stats)
+    done = sum(s["frames"] for s in scenes)
+    row = {"renderer": renderer, "workers": workers, "frames": done, "scenes": len(scenes),
+           "size": f"{camera.width}x{camera.height}", "frames_per_s": done / wall, **steady_rates(scenes, workers)}
     row.update({f"{k}_ms": 1000 * v / done for k, v in totals.items()})
-    row["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    row["rss_growth_mb"] = rss_mb() - rss_first
+    row.update(extra)
     return row
+
+
+def _in_pool(job: Job, frames: int, workers: int) -> tuple[list[dict], float, dict]:
+    """The scenes' statistics in the order they finished, the wall seconds and the memory columns."""
+    n_scenes = -(-frames // job.frames)
+    scenes = []
+    with mp.get_context("spawn").Pool(workers, initializer=runners.init_pool_worker, initargs=(job,)) as pool:
+        pool.map(_started, range(workers), chunksize=1)
+        t0 = time.perf_counter()
+        scenes.extend(pool.imap_unordered(_scene_in_worker, range(n_scenes)))
+        wall = time.perf_counter() - t0
+    return scenes, wall, {"peak_rss_mb": max(s["peak_rss_mb"] for s in scenes), "rss_growth_mb": float("nan")}
+
+
+def _in_process(job: Job, frames: int) -> tuple[list[dict], float, dict]:
+    """As :func:`_in_pool`, with everything in this process."""
+    scenes, done, rss_first = [], 0, None
+    worker = SceneWorker(job)
+    t0 = time.perf_counter()
+    while done < frames:
+        c0, s0 = time.process_time(), time.perf_counter()
+        stats = worker.render_scene(len(scenes))
+        stats.update(cpu_s=time.process_time() - c0, wall_s=time.perf_counter() - s0, first=not scenes)
+        done += stats["frames"]
+        scenes.append(stats)
+        if rss_first is None:
+            rss_first = rss_mb()
+    wall = time.perf_counter() - t0
+    worker.close()
+    return scenes, wall, {"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                          "rss_growth_mb": rss_mb() - rss_first}
 
 
 def main() -> None:

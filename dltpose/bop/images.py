@@ -87,8 +87,8 @@ def encode_depth_png(values: np.ndarray) -> bytes:
     """An (H, W) uint16 image as a 16-bit greyscale PNG.
 
     A standard PNG with PNG's "Up" filter on every row (each byte minus the one above it, zeros
-    above the first: a surface's depth changes little from row to row), one zlib stream at level 1. On
-    four 640x480 IC-BIN frames: 9.0 ms and 110 KB a frame, against OpenCV's 12.6 ms and 182 KB."""
+    above the first: a surface's depth changes little from row to row), one zlib stream at
+    level 1. On four 640x480 IC-BIN frames: 9.0 ms and 110 KB a frame, against OpenCV's 12.6 ms and 182 KB."""
     v = np.asarray(values)
     if v.ndim != 2 or v.dtype != np.uint16:
         raise ValueError(f"expected an (H, W) uint16 image, got {v.dtype} with shape {v.shape}")
@@ -98,9 +98,7 @@ def encode_depth_png(values: np.ndarray) -> bytes:
     raw[:, 0] = 2                                               # filter type Up (above the first row: zeros)
     raw[0, 1:] = be[0]
     np.subtract(be[1:], be[:-1], out=raw[1:, 1:])               # modulo 256, as the filter is defined
-    ihdr = struct.pack(">IIBBBBB", w, h, 16, 0, 0, 0, 0)        # 16-bit greyscale, no interlace
-    return (b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", zlib.compress(raw.tobytes(), 1))
-            + _png_chunk(b"IEND", b""))
+    return _grey_png(w, h, 16, zlib.compress(raw.tobytes(), 1))
 
 
 def write_depth(path: str | Path, depth_mm: np.ndarray, depth_scale: float, atomic: bool = True) -> None:
@@ -124,6 +122,12 @@ def read_mask(path: str | Path) -> np.ndarray:
 
 def _png_chunk(tag: bytes, data: bytes) -> bytes:
     return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", zlib.crc32(tag + data))
+
+
+def _grey_png(w: int, h: int, bit_depth: int, zlib_stream: bytes) -> bytes:
+    """A greyscale, non-interlaced PNG file around its image data (one zlib stream of filtered rows)."""
+    ihdr = struct.pack(">IIBBBBB", w, h, bit_depth, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", zlib_stream) + _png_chunk(b"IEND", b"")
 
 
 @lru_cache(maxsize=4096)
@@ -169,8 +173,7 @@ def encode_mask_png(mask: np.ndarray) -> bytes:
     if r1 < h:
         parts.append(_zeros_deflate((h - r1) * stride, True))
     parts.append(struct.pack(">I", adler))
-    ihdr = struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0)   # 8-bit greyscale, no interlace
-    return b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", b"".join(parts)) + _png_chunk(b"IEND", b"")
+    return _grey_png(w, h, 8, b"".join(parts))
 
 
 def write_mask(path: str | Path, mask: np.ndarray, atomic: bool = True) -> None:

@@ -148,10 +148,10 @@ def provoking_layout(faces: np.ndarray, n_vertices: int) -> tuple[np.ndarray, np
     A triangle's provoking vertex is the first of its corners that no earlier triangle uses; a
     triangle whose corners all appear in earlier ones gets a copy of its last corner (about half
     the triangles of a closed mesh). Triangles keep their rows and their winding (corners
-    rotated cyclically). Returns ``source`` (V',):
-    the input vertex each output vertex copies (the first ``n_vertices`` are the inputs
-    themselves), ``faces`` (F, 3) in output vertices, and ``triangle_of_vertex`` (V',) int64: the
-    row whose provoking vertex each output vertex is, F for none."""
+    rotated cyclically). Returns ``source`` (V',): the input vertex each output vertex copies
+    (the first ``n_vertices`` are the inputs themselves), ``faces`` (F, 3) in output vertices,
+    and ``triangle_of_vertex`` (V',) int64: the row whose provoking vertex each output vertex
+    is, F for none."""
     F = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
     n_f = len(F)
     claimed = np.zeros(F.size, dtype=bool)
