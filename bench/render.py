@@ -10,11 +10,14 @@ file (``rgb_file`` ... ``masks_file``: the writer's threads, which overlap the n
 render), the process's CPU time over all its threads (``cpu_ms``: OpenGL's and the encoders'
 included; two cores give at most 2000 ms of CPU a second), complete frames/s, peak resident
 memory and the growth of resident memory between the end of the first scene and the end of the
-run. ``frames_per_s`` counts every scene; ``steady_frames_per_s`` leaves out each worker's first
-scene, which also pays the worker's one-time costs (Blender's import for physics, the collision
-shapes, the shader compilation), as a long run does: workers x frames / seconds of the workers'
-other scenes. ``warmup_s``: how much longer a worker's first scene took than its frames at the
-steady rate (mean over workers). With 1 worker everything runs in this process;
+run. ``frames_per_s`` counts every scene; ``steady_frames_per_s`` is the rate of a long run,
+after each worker's first scene, which also pays the worker's one-time costs (Blender's import
+for physics, the collision shapes, the shader compilation): the frames finished between the
+moment the last worker finished its first scene and the moment the first worker finished its
+last one (every worker past its warm-up and still busy), over that time; NaN when those moments
+do not leave a gap (too few scenes a worker: give ``--frames`` at least 3 scenes a worker).
+``warmup_s``: how much longer a worker's first scene took than its frames at the steady rate
+(mean over workers). With 1 worker everything runs in this process;
 with K > 1, scenes go to K spawned worker processes as ``datagen.render --workers K`` does
 (frames/s from the first scene handed out to the last one collected, after every worker has
 started; stage times and memory are then summed / taken over the workers' reports).
@@ -27,6 +30,7 @@ from __future__ import annotations
 
 import itertools
 import multiprocessing as mp
+import os
 import resource
 import shutil
 import tempfile
@@ -68,15 +72,23 @@ def _started(_: int) -> int:
 
 def steady_rates(scenes: list[dict], workers: int) -> dict:
     """``steady_frames_per_s`` and ``warmup_s`` (see the module docstring) from per-scene
-    statistics with ``first`` (the worker's first scene), ``frames`` and ``wall_s``; NaN when no
-    worker rendered a second scene."""
-    rest = [s for s in scenes if not s["first"]]
-    frames, wall = sum(s["frames"] for s in rest), sum(s["wall_s"] for s in rest)
-    if not rest or wall <= 0:
-        return {"steady_frames_per_s": float("nan"), "warmup_s": float("nan")}
-    per_frame = wall / frames
-    first = [s["wall_s"] - s["frames"] * per_frame for s in scenes if s["first"]]
-    return {"steady_frames_per_s": workers * frames / wall, "warmup_s": sum(first) / len(first)}
+    statistics with ``worker`` (any id of the process that rendered it), ``first`` (its first
+    scene there), ``frames``, ``wall_s`` and ``frame_times`` (``time.monotonic()`` as each frame
+    was written: one clock for all processes of the machine)."""
+    nan = {"steady_frames_per_s": float("nan"), "warmup_s": float("nan")}
+    by_worker: dict = {}
+    for s in scenes:
+        by_worker.setdefault(s["worker"], []).append(s)
+    if not by_worker or any(not any(s["first"] for s in ss) for ss in by_worker.values()):
+        return nan
+    start = max(max(s["frame_times"], default=-float("inf")) for ss in by_worker.values() for s in ss if s["first"])
+    stop = min(max((t for s in ss for t in s["frame_times"]), default=-float("inf")) for ss in by_worker.values())
+    if not stop > start:
+        return nan
+    done = sum(start < t <= stop for s in scenes for t in s["frame_times"])
+    rate = done / (stop - start)
+    first = [s["wall_s"] - s["frames"] * workers / rate for s in scenes if s["first"]]
+    return {"steady_frames_per_s": rate, "warmup_s": sum(first) / len(first)}
 
 
 _SCENES_IN_THIS_WORKER = itertools.count()
@@ -84,9 +96,11 @@ _SCENES_IN_THIS_WORKER = itertools.count()
 
 def _scene_in_worker(scene_id: int) -> dict:
     c0, t0 = time.process_time(), time.perf_counter()
-    stats = runners.render_in_pool_worker(scene_id)
+    stamps: list[float] = []
+    stats = runners.render_in_pool_worker(scene_id, on_frame=lambda: stamps.append(time.monotonic()))
     stats["wall_s"] = time.perf_counter() - t0
     stats["cpu_s"] = time.process_time() - c0
+    stats["frame_times"], stats["worker"] = stamps, os.getpid()
     stats["first"] = next(_SCENES_IN_THIS_WORKER) == 0
     stats["rss_mb"] = rss_mb()
     stats["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -136,8 +150,10 @@ def _in_process(job: Job, frames: int) -> tuple[list[dict], float, dict]:
     t0 = time.perf_counter()
     while done < frames:
         c0, s0 = time.process_time(), time.perf_counter()
-        stats = worker.render_scene(len(scenes))
-        stats.update(cpu_s=time.process_time() - c0, wall_s=time.perf_counter() - s0, first=not scenes)
+        stamps: list[float] = []
+        stats = worker.render_scene(len(scenes), on_frame=lambda: stamps.append(time.monotonic()))
+        stats.update(cpu_s=time.process_time() - c0, wall_s=time.perf_counter() - s0, first=not scenes,
+                     frame_times=stamps, worker=0)
         done += stats["frames"]
         scenes.append(stats)
         if rss_first is None:

@@ -26,12 +26,19 @@ def gt_info(full: np.ndarray, visible: np.ndarray, depth_mm: np.ndarray) -> GtIn
 
 
 def instance_pixels(instance: np.ndarray, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(rows, cols) of the pixels of instances 1..n, from one pass over the image."""
-    rows, cols = np.nonzero(instance)
-    ids = instance[rows, cols]
+    """(rows, cols) of the pixels of instances 1..n (each in row-major order), from one pass
+    over the image."""
+    instance = np.asarray(instance)
+    flat = np.flatnonzero(instance)
+    ids = instance.reshape(-1).take(flat)
+    if n + 1 < 2 ** 16:
+        # Ids above n only need to sort after n: clipped to n + 1, the keys fit 16 bits, and
+        # numpy's stable sort of 16-bit keys is a radix sort (a merge sort for wider ones).
+        ids = np.minimum(ids, n + 1).astype(np.uint16)
     order = np.argsort(ids, kind="stable")
-    rows, cols, ids = rows[order], cols[order], ids[order]
+    flat, ids = flat.take(order), ids.take(order)
     starts = np.searchsorted(ids, np.arange(1, n + 2))
+    rows, cols = np.divmod(flat, instance.shape[1])
     return [(rows[starts[k]:starts[k + 1]], cols[starts[k]:starts[k + 1]]) for k in range(n)]
 
 

@@ -31,9 +31,10 @@ def init_pool_worker(job: Job) -> None:
     _WORKER = SceneWorker(job)
 
 
-def render_in_pool_worker(scene_id: int) -> dict:
-    """One scene in a pool process set up by :func:`init_pool_worker`; returns its statistics."""
-    return _WORKER.render_scene(scene_id)
+def render_in_pool_worker(scene_id: int, on_frame: Callable[[], None] | None = None) -> dict:
+    """One scene in a pool process set up by :func:`init_pool_worker` (``on_frame()`` after
+    each frame); returns its statistics."""
+    return _WORKER.render_scene(scene_id, on_frame=on_frame)
 
 
 def run_in_pool(job: Job, scene_ids: Iterable[int], workers: int, on_result: Callable[[dict], None]) -> None:

@@ -188,6 +188,21 @@ def test_scaled_camera_keeps_pixel_centres():
     assert np.isclose(s.cx, (316 + 0.5) * 0.25 - 0.5) and np.isclose(s.cy, (244 + 0.5) * 0.25 - 0.5)
 
 
+def test_instance_pixels_lists_each_instance_in_row_major_order(rng):
+    from datagen.instance_info import instance_pixels
+    inst = np.array([[0, 2, 1], [9, 1, 2]], np.uint32)        # 9: not one of the 2 instances
+    (r1, c1), (r2, c2) = instance_pixels(inst, 2)
+    assert (r1.tolist(), c1.tolist(), r2.tolist(), c2.tolist()) == ([0, 1], [2, 1], [0, 1], [1, 2])
+    # ids far above n (here past 16 bits) are left out, whatever the key width the sort uses
+    inst = rng.integers(0, 6, (60, 70)).astype(np.uint32)
+    inst[inst == 5] = 70001
+    for n in (3, 70002):
+        pix = instance_pixels(inst, n)
+        for k in (0, 1, 2, 3, 70000):
+            if k < n:
+                assert [a.tolist() for a in pix[k]] == [a.tolist() for a in np.nonzero(inst == k + 1)]
+
+
 def test_gt_info_from_pixels_equals_the_mask_computation(rng):
     from datagen.instance_info import gt_info_from_pixels, instance_pixels
     inst = rng.integers(0, 4, (40, 50)).astype(np.uint32)

@@ -90,5 +90,9 @@ def test_frame_maps_per_instance(rng):
     for i, ps in enumerate(poses):
         m = inst == i + 1
         p, rows, cols = object_points(depth, m, K, ps.R, ps.t_mm)
-        assert np.allclose(maps["radial"][rows, cols], radial_distances(p, kps[ps.obj_id]))
+        assert np.allclose(maps["radial"][rows, cols], radial_distances(p, kps[ps.obj_id]), rtol=0, atol=1e-9)
+        assert np.allclose(maps["nocs"][rows, cols], (p - info.min_mm) / info.size_mm, rtol=0, atol=1e-12)
     assert (maps["radial"][inst == 0] == 0).all() and (maps["nocs"][inst == 0] == 0).all()
+    # each channel is one contiguous image, as the EXR stores it
+    assert all(maps["radial"][:, :, j].flags.c_contiguous for j in range(4))
+    assert maps["radial"].shape == (480, 640, 4) and maps["nocs"].shape == (480, 640, 3)

@@ -105,39 +105,51 @@ def frame_maps(depth_mm: np.ndarray, instance: np.ndarray, K: np.ndarray, poses:
     ``poses`` are objects with ``obj_id``, ``R``, ``t_mm`` (e.g. :class:`dltpose.bop.GtPose`);
     ``keypoints[obj_id]`` (N_k, 3) mm, the same N_k for every object. Returns maps of ``dtype``
     ``"radial"`` (H, W, N_k) mm and ``"nocs"`` (H, W, 3), 0 on background and where depth is 0;
-    values are computed in float64 whatever ``dtype`` (float32 is what the EXR stores).
+    values are computed in float64 whatever ``dtype`` (float32 is what the EXR stores). Both
+    maps are channel-major in memory (views of (N_k, H, W) and (3, H, W) arrays), so that
+    ``radial[:, :, j]`` is one contiguous image, as the EXR's channels are.
     """
     H, W = np.shape(depth_mm)
     nk = {len(np.asarray(k)) for k in keypoints.values()}
     if len(nk) != 1:
         raise ValueError(f"every object needs the same number of keypoints, got {sorted(nk)}")
     n_k = nk.pop()
-    # One pass over the object pixels with depth (flat row-major indices), grouped by instance,
-    # instead of one full-image mask each; one scatter per map at the end.
+    # One pass over the object pixels with depth (flat row-major indices); every pixel gets its
+    # instance's pose, keypoints and box by a gather, so all instances are done in one
+    # element-wise pass (a loop over the instances costs more in calls than in arithmetic).
     inst = np.asarray(instance).reshape(-1)
     lin = np.flatnonzero(inst)
-    ids = inst[lin]
+    ids = inst[lin].astype(np.intp)
     z = np.asarray(depth_mm).reshape(-1)[lin].astype(np.float64)
     ok = (z > 0) & (ids <= len(poses))
     lin, ids, z = lin[ok], ids[ok], z[ok]
-    order = np.argsort(ids, kind="stable")
-    lin, ids, z = lin[order], ids[order], z[order]
-    starts = np.searchsorted(ids, np.arange(1, len(poses) + 2))
+    # Per instance (row 0: none) a table of its R (9), t (3), keypoints (3 N_k), box min (3) and
+    # size (3); each column is gathered per pixel with a 1-D take.
+    table = np.zeros((len(poses) + 1, 18 + 3 * n_k))
+    table[0, 15:18] = 1.0
+    for i, pose in enumerate(poses, start=1):
+        info = infos[pose.obj_id]
+        table[i] = np.concatenate([np.asarray(pose.R, dtype=np.float64).reshape(9),
+                                   np.asarray(pose.t_mm, dtype=np.float64).reshape(3), info.min_mm,
+                                   np.where(info.size_mm > 0, info.size_mm, 1.0),
+                                   np.asarray(keypoints[pose.obj_id], dtype=np.float64).reshape(3 * n_k)])
+    cols_of = np.ascontiguousarray(table.T)
+
+    def col(j: int) -> np.ndarray:
+        return cols_of[j].take(ids)
+
     K = np.asarray(K, dtype=np.float64)
     r, c = np.divmod(lin, W)
     y = (r - K[1, 2]) * z / K[1, 1]
     x = ((c - K[0, 2]) * z - K[0, 1] * y) / K[0, 0]
-    rad = np.empty((len(lin), n_k), dtype=np.float64)
-    noc = np.empty((len(lin), 3), dtype=np.float64)
-    for i, pose in enumerate(poses):
-        seg = slice(starts[i], starts[i + 1])
-        if seg.start == seg.stop:
-            continue
-        p = camera_to_object(np.stack([x[seg], y[seg], z[seg]], axis=1), pose.R, pose.t_mm)
-        rad[seg] = radial_distances(p, keypoints[pose.obj_id])
-        noc[seg] = nocs(p, infos[pose.obj_id])
-    radial = np.zeros((H * W, n_k), dtype=dtype)
-    nocs_out = np.zeros((H * W, 3), dtype=dtype)
-    radial[lin] = rad
-    nocs_out[lin] = noc
-    return {"radial": radial.reshape(H, W, n_k), "nocs": nocs_out.reshape(H, W, 3)}
+    # p = R^T (x_cam - t): p_i = sum_j R_ji d_j (R row-major in columns 0-8).
+    d = (x - col(9), y - col(10), z - col(11))
+    p = [d[0] * col(i) + d[1] * col(3 + i) + d[2] * col(6 + i) for i in range(3)]
+    radial = np.zeros((n_k, H * W), dtype=dtype)
+    nocs_out = np.zeros((3, H * W), dtype=dtype)
+    for j in range(n_k):
+        dx, dy, dz = p[0] - col(18 + 3 * j), p[1] - col(19 + 3 * j), p[2] - col(20 + 3 * j)
+        radial[j, lin] = np.sqrt(dx * dx + dy * dy + dz * dz)
+    for i in range(3):
+        nocs_out[i, lin] = (p[i] - col(12 + i)) / col(15 + i)
+    return {"radial": radial.reshape(n_k, H, W).transpose(1, 2, 0), "nocs": nocs_out.reshape(3, H, W).transpose(1, 2, 0)}

@@ -69,6 +69,57 @@ def exact_depth(depth_mm: np.ndarray, object_index: np.ndarray, provoking: np.nd
     n_tri, n_vert = np.array([len(p[0]) for p in planes]), np.array([len(t) for t in luts])
     tri_start = np.concatenate([[0], np.cumsum(n_tri)[:-1]])
     vert_start = np.concatenate([[0], np.cumsum(n_vert)[:-1]])
+    # Per-triangle and per-object columns, contiguous, gathered per pixel with 1-D takes (a
+    # gather from a 2- or 3-D array costs several times as much).
+    normals = np.concatenate([p[0] for p in planes])
+    nx, ny, nz = (np.ascontiguousarray(normals[:, i]) for i in range(3))
+    offsets, lengths = (np.concatenate([p[i] for p in planes]) for i in (1, 2))
+    # Each pixel's triangle: its provoking vertex through its mesh's table.
+    mk = mesh_of.take(k)
+    vid = np.asarray(provoking).ravel().take(flat).astype(np.int64)
+    valid = vid < n_vert.take(mk)
+    tri = np.concatenate(luts).take(vert_start.take(mk) + np.where(valid, vid, 0))
+    valid &= tri < n_tri.take(mk)
+    g = tri_start.take(mk) + np.where(valid, tri, 0)
+    # m = R n, the plane's normal in the camera frame, and z = (n . a + m . t) / (m . d), per
+    # pixel in element-wise arithmetic (the same bits on every CPU; a gathered (P, 3, 3) product
+    # cost 5x as much).
+    T = np.array([np.asarray(mm[3], dtype=np.float64) for mm in meshes]).reshape(len(meshes), 16)
+    Tc = np.ascontiguousarray(T.T)                    # (16, objects): row 4 i + j is T_ij
+    n = (nx.take(g), ny.take(g), nz.take(g))
+    m = [Tc[4 * i].take(k) * n[0] + Tc[4 * i + 1].take(k) * n[1] + Tc[4 * i + 2].take(k) * n[2] for i in range(3)]
+    dx, dy = (cols - cx) / fx, (rows - cy) / fy
+    nd = m[0] * dx + m[1] * dy + m[2]
+    ok = valid & (np.abs(nd) > 1e-9 * lengths.take(g) * np.sqrt(dx * dx + dy * dy + 1.0))
+    z = (offsets.take(g) + m[0] * Tc[3].take(k) + m[1] * Tc[7].take(k) + m[2] * Tc[11].take(k)) / np.where(ok, nd, 1.0)
+    flat_out = out.reshape(-1)
+    ok &= (z > 0) & (np.abs(z - flat_out.take(flat)) <= max_change_mm)
+    flat_out[flat[ok]] = z[ok]
+    return out
+    K = np.asarray(K, dtype=np.float64)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    # The objects' pixels in one pass over the image (a comparison per object would cost more
+    # than the geometry), each with its object's slot k in ``meshes``.
+    labels = np.array([m[0] for m in meshes], dtype=np.int64)
+    lo = labels.min()
+    slot_of = np.full(labels.max() - lo + 1, -1, dtype=np.int64)
+    slot_of[labels - lo] = np.arange(len(meshes))
+    idx = np.asarray(object_index).ravel()
+    W = np.shape(object_index)[1]
+    flat = np.flatnonzero((idx >= lo) & (idx <= labels.max()))     # 1-D takes: cheaper than 2-D indexing
+    k = slot_of[idx.take(flat) - lo]
+    flat, k = flat[k >= 0], k[k >= 0]
+    rows, cols = np.divmod(flat, W)
+    # The distinct meshes (a model's instances share its arrays): planes and tables, stacked.
+    distinct: dict = {}
+    mesh_of = np.empty(len(meshes), dtype=np.int64)
+    for j, (_, V, F, _, lut) in enumerate(meshes):
+        mesh_of[j] = distinct.setdefault((id(V), id(F)), (len(distinct), V, F, lut))[0]
+    planes = [_planes(V, F) for _, V, F, _ in distinct.values()]
+    luts = [np.asarray(lut, dtype=np.int64) for *_, lut in distinct.values()]
+    n_tri, n_vert = np.array([len(p[0]) for p in planes]), np.array([len(t) for t in luts])
+    tri_start = np.concatenate([[0], np.cumsum(n_tri)[:-1]])
+    vert_start = np.concatenate([[0], np.cumsum(n_vert)[:-1]])
     normals, offsets, lengths = (np.concatenate([p[i] for p in planes]) for i in range(3))
     # Each pixel's triangle: its provoking vertex through its mesh's table.
     mk = mesh_of[k]
