@@ -177,6 +177,17 @@ def test_mask_and_rgb_round_trip(tmp_path, rng):
     assert np.abs(bop.read_rgb(tmp_path / "rgb.jpg").astype(int) - smooth).max() <= 3
 
 
+def test_mask_png_encoder_stores_runs_compactly():
+    """A 640x480 mask is runs of 0 and 255: deflate's run-length strategy stores a disc in under
+    1 KB and an empty mask in under 400 bytes (its default strategy at level 1 takes 2.5 KB and
+    1.4 KB)."""
+    from dltpose.bop.images import encode_mask_png
+    yy, xx = np.mgrid[:480, :640]
+    disc = (yy - 240) ** 2 + (xx - 320) ** 2 < 80 ** 2
+    assert len(encode_mask_png(disc)) < 1000
+    assert len(encode_mask_png(np.zeros((480, 640), bool))) < 400
+
+
 def test_mask_png_encoder_is_standard_png(rng):
     """The spliced-stream mask encoder gives PNGs that libpng (OpenCV) and zlib decode to the
     exact mask, for masks touching the first/last rows, single pixels, empty and full ones."""
