@@ -96,52 +96,6 @@ def exact_depth(depth_mm: np.ndarray, object_index: np.ndarray, provoking: np.nd
     ok &= (z > 0) & (np.abs(z - flat_out.take(flat)) <= max_change_mm)
     flat_out[flat[ok]] = z[ok]
     return out
-    K = np.asarray(K, dtype=np.float64)
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-    # The objects' pixels in one pass over the image (a comparison per object would cost more
-    # than the geometry), each with its object's slot k in ``meshes``.
-    labels = np.array([m[0] for m in meshes], dtype=np.int64)
-    lo = labels.min()
-    slot_of = np.full(labels.max() - lo + 1, -1, dtype=np.int64)
-    slot_of[labels - lo] = np.arange(len(meshes))
-    idx = np.asarray(object_index).ravel()
-    W = np.shape(object_index)[1]
-    flat = np.flatnonzero((idx >= lo) & (idx <= labels.max()))     # 1-D takes: cheaper than 2-D indexing
-    k = slot_of[idx.take(flat) - lo]
-    flat, k = flat[k >= 0], k[k >= 0]
-    rows, cols = np.divmod(flat, W)
-    # The distinct meshes (a model's instances share its arrays): planes and tables, stacked.
-    distinct: dict = {}
-    mesh_of = np.empty(len(meshes), dtype=np.int64)
-    for j, (_, V, F, _, lut) in enumerate(meshes):
-        mesh_of[j] = distinct.setdefault((id(V), id(F)), (len(distinct), V, F, lut))[0]
-    planes = [_planes(V, F) for _, V, F, _ in distinct.values()]
-    luts = [np.asarray(lut, dtype=np.int64) for *_, lut in distinct.values()]
-    n_tri, n_vert = np.array([len(p[0]) for p in planes]), np.array([len(t) for t in luts])
-    tri_start = np.concatenate([[0], np.cumsum(n_tri)[:-1]])
-    vert_start = np.concatenate([[0], np.cumsum(n_vert)[:-1]])
-    normals, offsets, lengths = (np.concatenate([p[i] for p in planes]) for i in range(3))
-    # Each pixel's triangle: its provoking vertex through its mesh's table.
-    mk = mesh_of[k]
-    vid = np.asarray(provoking).ravel().take(flat).astype(np.int64)
-    valid = vid < n_vert[mk]
-    tri = np.concatenate(luts)[vert_start[mk] + np.where(valid, vid, 0)]
-    valid &= tri < n_tri[mk]
-    g = tri_start[mk] + np.where(valid, tri, 0)
-    # m = R n, the plane's normal in the camera frame, and z = (n . a + m . t) / (m . d), per
-    # pixel in element-wise arithmetic (the same bits on every CPU; a gathered (P, 3, 3) product
-    # cost 5x as much).
-    T = np.array([np.asarray(mm[3], dtype=np.float64) for mm in meshes])
-    n = normals[g]
-    m = [T[k, i, 0] * n[:, 0] + T[k, i, 1] * n[:, 1] + T[k, i, 2] * n[:, 2] for i in range(3)]
-    dx, dy = (cols - cx) / fx, (rows - cy) / fy
-    nd = m[0] * dx + m[1] * dy + m[2]
-    ok = valid & (np.abs(nd) > 1e-9 * lengths[g] * np.sqrt(dx * dx + dy * dy + 1.0))
-    z = (offsets[g] + m[0] * T[k, 0, 3] + m[1] * T[k, 1, 3] + m[2] * T[k, 2, 3]) / np.where(ok, nd, 1.0)
-    flat_out = out.reshape(-1)
-    ok &= (z > 0) & (np.abs(z - flat_out.take(flat)) <= max_change_mm)
-    flat_out[flat[ok]] = z[ok]
-    return out
 
 
 _PLANES: OrderedDict = OrderedDict()      # (vertex, index buffer) -> per-triangle planes (LRU)
