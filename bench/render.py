@@ -81,7 +81,7 @@ def steady_rates(scenes: list[dict], workers: int) -> dict:
         by_worker.setdefault(s["worker"], []).append(s)
     if not by_worker or any(not any(s["first"] for s in ss) for ss in by_worker.values()):
         return nan
-    start = max(max(s["frame_times"], default=-float("inf")) for ss in by_worker.values() for s in ss if s["first"])
+    start = max(max(s["frame_times"], default=-float("inf")) for s in scenes if s["first"])
     stop = min(max((t for s in ss for t in s["frame_times"]), default=-float("inf")) for ss in by_worker.values())
     if not stop > start:
         return nan

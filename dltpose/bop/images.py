@@ -130,11 +130,17 @@ def _grey_png(w: int, h: int, bit_depth: int, zlib_stream: bytes) -> bytes:
     return b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", ihdr) + _png_chunk(b"IDAT", zlib_stream) + _png_chunk(b"IEND", b"")
 
 
+def _mask_deflater():
+    """A raw deflate stream for mask rows (runs of 0 and 255): level 1 with zlib's run-length
+    strategy (Z_RLE: matches at distance 1 only)."""
+    return zlib.compressobj(1, zlib.DEFLATED, -15, 8, zlib.Z_RLE)
+
+
 @lru_cache(maxsize=4096)
 def _zeros_deflate(n: int, final: bool) -> bytes:
     """Raw deflate blocks of ``n`` zero bytes, byte-aligned and self-contained (full flush), so
     that they can be spliced into any stream."""
-    c = zlib.compressobj(1, zlib.DEFLATED, -15, 8, zlib.Z_RLE)
+    c = _mask_deflater()
     return c.compress(bytes(n)) + c.flush(zlib.Z_FINISH if final else zlib.Z_FULL_FLUSH)
 
 
@@ -151,8 +157,8 @@ def encode_mask_png(mask: np.ndarray) -> bytes:
     above and below the mask cost nothing: their deflate blocks are cached by length and spliced
     around the compressed rows that hold the mask. About 8x faster than a generic encoder for
     the mostly empty masks of a BOP frame (0.18 vs 1.4 ms at 640x480), which matters at ~90
-    masks per frame. Deflate runs with zlib's run-length strategy (Z_RLE: matches at distance
-    1 only), made for rows of 0 and 255: on IC-BIN frames a third of the bytes of level 1's
+    masks per frame. Deflate runs with zlib's run-length strategy (:func:`_mask_deflater`),
+    made for rows of 0 and 255: on IC-BIN frames a third of the bytes of level 1's
     default strategy (14 against 44 KB for 25 masks), at the same speed."""
     m = np.asarray(mask, dtype=bool)
     h, w = m.shape
@@ -170,7 +176,7 @@ def encode_mask_png(mask: np.ndarray) -> bytes:
     if r0:
         parts.append(_zeros_deflate(r0 * stride, r0 == h))
     if r1 > r0:
-        c = zlib.compressobj(1, zlib.DEFLATED, -15, 8, zlib.Z_RLE)      # runs of 0 and 255: half the bytes
+        c = _mask_deflater()
         parts.append(c.compress(mid_bytes) + c.flush(zlib.Z_FINISH if r1 == h else zlib.Z_FULL_FLUSH))
     if r1 < h:
         parts.append(_zeros_deflate((h - r1) * stride, True))

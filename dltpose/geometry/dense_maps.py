@@ -68,10 +68,14 @@ def radial_distances(pts_obj: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
     return out
 
 
+def nocs_scale(info: ModelInfo) -> np.ndarray:
+    """(3,) mm the NOCS coordinates divide by: the box's size per axis, 1 where it is flat."""
+    return np.where(info.size_mm > 0, info.size_mm, 1.0)
+
+
 def nocs(pts_obj: np.ndarray, info: ModelInfo) -> np.ndarray:
     """(P, 3) NOCS coordinates ``(p - min) / size`` per axis (see the module docstring)."""
-    size = np.where(info.size_mm > 0, info.size_mm, 1.0)
-    return (np.asarray(pts_obj, dtype=np.float64) - info.min_mm) / size
+    return (np.asarray(pts_obj, dtype=np.float64) - info.min_mm) / nocs_scale(info)
 
 
 def scatter(shape: tuple[int, int], rows: np.ndarray, cols: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -131,7 +135,7 @@ def frame_maps(depth_mm: np.ndarray, instance: np.ndarray, K: np.ndarray, poses:
         info = infos[pose.obj_id]
         table[i] = np.concatenate([np.asarray(pose.R, dtype=np.float64).reshape(9),
                                    np.asarray(pose.t_mm, dtype=np.float64).reshape(3), info.min_mm,
-                                   np.where(info.size_mm > 0, info.size_mm, 1.0),
+                                   nocs_scale(info),
                                    np.asarray(keypoints[pose.obj_id], dtype=np.float64).reshape(3 * n_k)])
     cols_of = np.ascontiguousarray(table.T)
 
