@@ -1,6 +1,8 @@
 """Built-in stand-ins for IC-BIN's two objects, so that the default dataset works without a BOP root.
 
-    python -m dltpose.builtin_models [--out assets/icbin/models]
+    python -m dltpose.builtin_models                          # every rung, into assets/ (below)
+    python -m dltpose.builtin_models --rung nocs              # one rung: plain, nocs, printed or all
+    python -m dltpose.builtin_models --out DIR [--rung plain] # one rung into DIR (default: the plain one)
 
 Object 1, the coffee cup: a paper cup with a rolled rim and a recessed base, a surface of
 revolution about the model z axis (BOP lists IC-BIN's cup as its symmetric object; its models_info
@@ -12,8 +14,36 @@ the origin at the bounding-box centre (the BOP model frame). Dimensions (below) 
 proportions of the real objects; they are stand-ins, not the real scans, and scores computed on
 them are not comparable with BOP's.
 
-The output is deterministic: the committed files under ``assets/icbin/models`` are exactly what
-this module writes (a test regenerates and compares them byte for byte).
+The objects come in three rungs of appearance, each a dataset preset of its own, with the same
+geometry (same surface, bounding box, frame and object ids) and only the colours changed:
+
+* ``plain`` (presets ``icbin`` and its alias ``icbin-plain``, ``assets/icbin/models``): the
+  stand-ins above, the cup in one colour (continuously symmetric about z), the carton with its
+  linear gradient.
+* ``nocs`` (preset ``icbin-nocs``, ``assets/icbin-nocs/models``): colour-coded. Every vertex is
+  coloured by its NOCS coordinate (:func:`dltpose.geometry.dense_maps.nocs`, from the model's
+  models_info bounding box): ``sRGB = round(255 * (v - bbox_min) / bbox_size)`` per axis (x red,
+  y green, z blue), so the bbox's min corner is black and its max corner white. The colour is the
+  training target itself: the sanity rung that any working training loop learns in minutes.
+* ``printed`` (preset ``icbin-printed``, ``assets/icbin-printed/models``): a seeded procedural
+  print that breaks every symmetry, as a real carton's print does: a solid (3-D) colour field of
+  the model point (:func:`print_colors`), a base colour under tilted stripes and soft-edged blobs
+  of distinct colours with features of 10-30 mm, deterministic from ``PRINT_SEED``.
+
+The nocs and printed rungs' meshes are the plain ones made finer, to edges of at most
+``MAX_EDGE_MM`` (4 mm), without moving the surface (renderers interpolate vertex colours across
+triangles, so a vertex colour must not span more than a few mm): the cup by points inserted on
+its profile's straight segments (:func:`make_refined_cup`), the carton by splitting its long
+edges at their midpoints (:func:`refine_edges`); every plain vertex is kept and every new one
+lies on a plain triangle. Their normals are the area-weighted vertex normals of the finer mesh
+(as the plain models' are of theirs). Their models_info lists no symmetries
+(their colours leave none), their ``models_eval/`` are the plain model's evaluation models (the
+same surface, so scores compare across rungs) with their own models_info, and the plain cup's
+convex parts (``assets/convex_parts/``) are shipped under the rung cups' keys, so physics
+collides the same shapes and no CoACD run is needed.
+
+The output is deterministic: the committed files under ``assets/icbin*/`` are exactly what this
+module writes (a test regenerates and compares them byte for byte).
 """
 from __future__ import annotations
 
@@ -23,9 +53,9 @@ from typing import Sequence
 
 import numpy as np
 
-from dltpose.bop.layout import models_info_path
-from dltpose.assets import ICBIN_MODELS_DIR
-from dltpose.bop.models_info import ContinuousSymmetry, save_models_info
+from dltpose.bop.layout import model_path, models_info_path
+from dltpose.assets import ASSETS_DIR, ICBIN_MODELS_DIR
+from dltpose.bop.models_info import ContinuousSymmetry, ModelInfo, save_models_info
 from dltpose.bop.ply import Mesh, write_ply
 from dltpose.cli import run_cli
 from dltpose.datasets.models_info import compute_model_info
@@ -201,30 +231,267 @@ def _finish(v: np.ndarray, f: np.ndarray, color: tuple[int, int, int]) -> Mesh:
     return Mesh(vertices=v, faces=f, normals=vertex_normals(v, f), colors=colors)
 
 
-def write_icbin_models(out_dir: str | Path = ICBIN_MODELS_DIR) -> Path:
-    """Write ``obj_000001.ply``, ``obj_000002.ply`` and ``models_info.json`` into ``out_dir``."""
+# ---------------------------------------------------------------------------------------------
+# The rungs: the same meshes, coloured by their NOCS coordinate or by a seeded print
+
+RUNGS = ("plain", "nocs", "printed")
+RUNG_MODELS_DIRS = {"plain": ICBIN_MODELS_DIR, "nocs": ASSETS_DIR / "icbin-nocs" / "models",
+                    "printed": ASSETS_DIR / "icbin-printed" / "models"}
+MAX_EDGE_MM = 4.0            # the coloured rungs' longest edge: the size of one vertex colour's patch
+PRINT_SEED = 280_2024        # the print's seed (object id appended): change it and the print changes
+# The print's palette (sRGB): distinct, saturated colours and a paper white and a near black.
+PRINT_PALETTE = ((214, 39, 40), (31, 94, 200), (250, 204, 21), (34, 153, 84), (242, 240, 232), (33, 33, 38),
+                 (240, 125, 20), (140, 60, 170), (40, 190, 210), (236, 120, 170))
+PRINT_STRIPES = 2            # stripe sets per object: period 20-40 mm, a tilted direction
+PRINT_BLOBS = 14             # blobs per object: radius 10-30 mm, centres within the bounding box
+PRINT_EDGE_MM = 4.0          # width of the soft edge of a stripe or blob (about one edge: no staircase)
+
+
+def refine_edges(vertices: np.ndarray, faces: np.ndarray,
+                 max_edge_mm: float = MAX_EDGE_MM) -> tuple[np.ndarray, np.ndarray]:
+    """The mesh with every edge longer than ``max_edge_mm`` split at its midpoint, round after
+    round, until none is (a conforming split: an edge is split in both its faces, so the mesh
+    stays closed and consistently wound; a face with one split edge is halved, with two it is
+    cut into its corner triangle and a quad along the quad's shorter diagonal, with three into
+    four). The vertices are kept and the new ones lie on the old triangles, so the surface does
+    not move. Deterministic. Meant for meshes of roughly even triangles (a needle triangle ends
+    up as many thin ones: see :func:`make_refined_cup` for the cup's)."""
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    while True:
+        nv, nf = len(V), len(F)
+        e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])       # edge k of face i: row k * nf + i
+        lo, hi = e.min(1), e.max(1)
+        long = np.linalg.norm(V[lo] - V[hi], axis=1) > max_edge_mm
+        if not long.any():
+            break
+        keys, inv = np.unique(lo[long] * nv + hi[long], return_inverse=True)
+        mid = np.full(3 * nf, -1, dtype=np.int64)
+        mid[long] = nv + inv.reshape(-1)
+        M = mid.reshape(3, nf).T                                               # (nf, 3): midpoint of edge k or -1
+        V = np.vstack([V, 0.5 * (V[keys // nv] + V[keys % nv])])
+        split = M >= 0
+        count = split.sum(1)
+        # Rotate each face so that its pattern is canonical: one split edge -> edge 0 (v0 v1);
+        # two -> the unsplit one is edge 2 (v2 v0).
+        r = np.zeros(nf, dtype=np.int64)
+        r[count == 1] = np.argmax(split[count == 1], axis=1)
+        r[count == 2] = (np.argmin(split[count == 2], axis=1) + 1) % 3
+        idx = (np.arange(3)[None, :] + r[:, None]) % 3
+        x, y, z = np.take_along_axis(F, idx, 1).T
+        m0, m1, m2 = np.take_along_axis(M, idx, 1).T
+        s1, s2, s3 = count == 1, count == 2, count == 3
+        short_x = np.linalg.norm(V[x] - V[m1], axis=1) <= np.linalg.norm(V[m0] - V[z], axis=1)
+        s2a, s2b = s2 & short_x, s2 & ~short_x
+        tri = lambda sel, *cols: np.column_stack([c[sel] for c in cols])      # noqa: E731
+        F = np.concatenate([F[count == 0],
+                            tri(s1, x, m0, z), tri(s1, m0, y, z),
+                            tri(s2, m0, y, m1), tri(s2a, x, m0, m1), tri(s2a, x, m1, z),
+                            tri(s2b, x, m0, z), tri(s2b, m0, m1, z),
+                            tri(s3, x, m0, m2), tri(s3, m0, y, m1), tri(s3, m2, m1, z), tri(s3, m0, m1, m2)])
+    return V, F
+
+
+def refine_profile(profile_rz: np.ndarray, max_step_mm: float) -> np.ndarray:
+    """The profile polyline with points inserted evenly on every segment longer than
+    ``max_step_mm`` (the old points kept, the new ones on the segments)."""
+    prof = np.asarray(profile_rz, dtype=np.float64)
+    out = [prof[:1]]
+    for a, b in zip(prof[:-1], prof[1:]):
+        n = max(1, int(np.ceil(np.hypot(*(b - a)) / max_step_mm)))
+        t = np.arange(1, n + 1)[:, None] / n
+        out.append(a + t * (b - a))
+        out[-1][-1] = b
+    return np.vstack(out)
+
+
+def make_refined_cup(p: dict = CUP, max_edge_mm: float = MAX_EDGE_MM) -> Mesh:
+    """The plain cup's surface with edges of at most ``max_edge_mm``: the same profile with points
+    inserted on its straight segments, revolved with the same segments. Between two rings the
+    plain mesh is a planar isosceles trapezoid (two triangles), so new rings inside it keep the
+    surface; a generic edge split would cut the 92 mm by 2 mm wall trapezoids into slivers."""
+    segments = int(p["segments"])
+    prof = cup_profile(p)
+    chord = 2.0 * prof[:, 0].max() * np.sin(np.pi / segments)                 # the widest ring's edge
+    v, f = revolve(refine_profile(prof, np.sqrt(max_edge_mm ** 2 - chord ** 2)), segments)
+    v = np.round(v, 6)
+    return _finish(v, f, CUP_COLOR)
+
+
+def nocs_colors(vertices_mm: np.ndarray, info: ModelInfo) -> np.ndarray:
+    """(V, 3) uint8 sRGB of the colour-coded rung: ``round(255 * (v - bbox_min) / bbox_size)`` per
+    axis (x red, y green, z blue; numpy's rounding, half to even), i.e. 255 times the project's NOCS
+    coordinate (:func:`dltpose.geometry.dense_maps.nocs` of ``info``'s box, per-axis divisor
+    :func:`~dltpose.geometry.dense_maps.nocs_scale`)."""
+    from dltpose.geometry.dense_maps import nocs
+    return np.clip(np.round(255.0 * nocs(vertices_mm, info)), 0, 255).astype(np.uint8)
+
+
+def _smoothstep(t: np.ndarray) -> np.ndarray:
+    t = np.clip(t, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def print_colors(vertices_mm: np.ndarray, obj_id: int, info: ModelInfo, seed: int = PRINT_SEED) -> np.ndarray:
+    """(V, 3) uint8 sRGB of the printed rung at model points (mm): a solid colour field of the
+    point, given the object's id and bounding box (``info``), so the same point gets the same
+    colour whatever the mesh or the other points. Drawn from
+    ``default_rng([seed, obj_id])``: a base colour, then ``PRINT_STRIPES`` sets of parallel
+    stripes (a direction at least 30 degrees from every axis, period 20-40 mm, 30-50 % of it
+    inked), then ``PRINT_BLOBS`` balls (centres uniform within the model's bounding box,
+    radius 10-30 mm) composited over it, each in a palette colour other than the one below the
+    previous layer, with edges ``PRINT_EDGE_MM`` soft. Only + - * / floor and sqrt (exactly
+    rounded in IEEE arithmetic) touch the points, so the bytes are the same on every machine."""
+    rng = np.random.default_rng([int(seed), int(obj_id)])
+    p = np.asarray(vertices_mm, dtype=np.float64).reshape(-1, 3)
+    lo, size = np.asarray(info.min_mm, dtype=np.float64), np.asarray(info.size_mm, dtype=np.float64)
+    pal = np.asarray(PRINT_PALETTE, dtype=np.float64)
+    last = int(rng.integers(len(pal)))
+    col = np.tile(pal[last], (len(p), 1))
+
+    def pick() -> np.ndarray:
+        nonlocal last
+        last = (last + 1 + int(rng.integers(len(pal) - 1))) % len(pal)       # never the previous colour
+        return pal[last]
+
+    def over(w: np.ndarray, c: np.ndarray) -> None:
+        col[:] = col * (1.0 - w[:, None]) + c[None, :] * w[:, None]
+
+    for _ in range(PRINT_STRIPES):
+        while True:                                         # a direction away from the axes
+            d = rng.uniform(-1.0, 1.0, 3)
+            ln = float(np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]))
+            if 0.2 < ln <= 1.0 and np.abs(d / ln).max() < np.cos(np.radians(30.0)):
+                d = d / ln
+                break
+        period, duty, phase = rng.uniform(20.0, 40.0), rng.uniform(0.3, 0.5), rng.uniform(0.0, 1.0)
+        s = (p[:, 0] * d[0] + p[:, 1] * d[1] + p[:, 2] * d[2]) / period + phase
+        s = (s - np.floor(s)) * period                      # mm into the period
+        inside = np.minimum(s, duty * period - s)           # mm from the stripe's nearer edge (< 0: outside)
+        over(_smoothstep(inside / PRINT_EDGE_MM + 0.5), pick())
+    for _ in range(PRINT_BLOBS):
+        c = lo + rng.uniform(0.0, 1.0, 3) * size
+        radius = rng.uniform(10.0, 30.0)
+        q = p - c
+        dist = np.sqrt(q[:, 0] * q[:, 0] + q[:, 1] * q[:, 1] + q[:, 2] * q[:, 2])
+        over(_smoothstep((radius - dist) / PRINT_EDGE_MM + 0.5), pick())
+    return np.clip(np.round(col), 0, 255).astype(np.uint8)
+
+
+def make_rung_models(rung: str) -> dict[int, Mesh]:
+    """The two objects of one rung (``plain``, ``nocs`` or ``printed``), by object id."""
+    if rung not in RUNGS:
+        raise ValueError(f"unknown rung {rung!r}: one of {', '.join(RUNGS)}")
+    plain = {1: make_coffee_cup(), 2: make_juice_carton()}
+    if rung == "plain":
+        return plain
+    out = {1: make_refined_cup()}
+    carton = plain[2]
+    out[2] = _finish(*refine_edges(carton.vertices, carton.faces), CARTON_COLOR)
+    for obj_id, fine in out.items():
+        if rung == "nocs":
+            fine.colors = nocs_colors(fine.vertices, compute_model_info(fine))
+        else:
+            fine.colors = print_colors(fine.vertices, obj_id, compute_model_info(fine))
+    return out
+
+
+_OBJECT_NAMES = {1: "coffee cup", 2: "juice carton"}
+_RUNG_NOTES = {"nocs": "vertex colours = round(255 * NOCS)", "printed": f"seeded print (seed {PRINT_SEED})"}
+
+
+def write_icbin_models(out_dir: str | Path = ICBIN_MODELS_DIR, rung: str = "plain") -> Path:
+    """Write ``obj_000001.ply``, ``obj_000002.ply`` and ``models_info.json`` of ``rung`` into
+    ``out_dir`` (the plain rung's models_info records the cup's symmetry; the others none)."""
     out_dir = Path(out_dir)
-    cup, carton = make_coffee_cup(), make_juice_carton()
+    models = make_rung_models(rung)
     note = "dltpose built-in stand-in for IC-BIN object {} ({}), millimetres, bbox-centred"
-    write_ply(out_dir / "obj_000001.ply", cup, comments=[note.format(1, "coffee cup")])
-    write_ply(out_dir / "obj_000002.ply", carton, comments=[note.format(2, "juice carton")])
-    info = {1: compute_model_info(cup), 2: compute_model_info(carton)}
-    info[1].symmetries_continuous = [ContinuousSymmetry(np.array([0.0, 0.0, 1.0]), np.zeros(3))]
+    for obj_id, mesh in models.items():
+        comments = [note.format(obj_id, _OBJECT_NAMES[obj_id])]
+        if rung != "plain":
+            comments.append(f"{rung} rung: plain model, edges split to <= {MAX_EDGE_MM:g} mm, {_RUNG_NOTES[rung]}")
+        write_ply(model_path(out_dir, obj_id), mesh, comments=comments)
+    info = {obj_id: compute_model_info(mesh) for obj_id, mesh in models.items()}
+    if rung == "plain":
+        info[1].symmetries_continuous = [ContinuousSymmetry(np.array([0.0, 0.0, 1.0]), np.zeros(3))]
     save_models_info(models_info_path(out_dir), info)
     return out_dir
 
 
+def write_rung_models_eval(models_dir: Path, plain_eval_dir: Path) -> Path:
+    """``models_eval/`` beside ``models_dir``: the plain models' evaluation models (the same
+    surface), copied, and ``models_dir``'s own models_info.json."""
+    import shutil
+
+    from dltpose.datasets.models_eval import ensure_models_eval, models_eval_dir
+    ensure_models_eval(ICBIN_MODELS_DIR, plain_eval_dir)     # made there when missing
+    ev = models_eval_dir(models_dir.parent)
+    ev.mkdir(parents=True, exist_ok=True)
+    for obj_id in (1, 2):
+        shutil.copyfile(model_path(plain_eval_dir, obj_id), model_path(ev, obj_id))
+    shutil.copyfile(models_info_path(models_dir), models_info_path(ev))
+    return ev
+
+
+def _cup_parts_key(models_dir: Path) -> str | None:
+    """The convex-parts cache key of ``models_dir``'s cup file (None when there is none)."""
+    import hashlib
+
+    from datagen import convex_parts
+    path = model_path(models_dir, 1)
+    if not path.is_file():
+        return None
+    return convex_parts.cache_key(hashlib.sha256(path.read_bytes()).hexdigest(), convex_parts.DEFAULT_PARAMS)
+
+
+def ship_rung_convex_parts(models_dir: Path, shipped_dir: Path | None = None, replaces: str | None = None) -> Path:
+    """Store the plain cup's convex parts under the key of ``models_dir``'s cup (the same surface:
+    physics collides the same shape and needs no CoACD run), removing the entry of key
+    ``replaces`` (the cup that file held before) if it is another; returns the entry's path."""
+    import io
+
+    from datagen import convex_parts
+    from dltpose.bop.fileio import write_bytes_atomic
+    parts = convex_parts.file_parts(model_path(ICBIN_MODELS_DIR, 1))
+    key = _cup_parts_key(models_dir)
+    shipped = Path(shipped_dir or convex_parts.SHIPPED_DIR)
+    path = shipped / f"{key}.npz"
+    if replaces and replaces != key:
+        (shipped / f"{replaces}.npz").unlink(missing_ok=True)
+    buf = io.BytesIO()                                        # convex_parts' entry layout
+    np.savez(buf, key=np.array(key), vertices=np.concatenate(parts).astype(np.float64),
+             counts=np.array([len(p) for p in parts], dtype=np.int64))
+    write_bytes_atomic(path, buf.getvalue())
+    return path
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m dltpose.builtin_models", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", type=Path, default=ICBIN_MODELS_DIR, help="output folder (default: %(default)s)")
+    ap.add_argument("--rung", choices=RUNGS + ("all",),
+                    help="which rung: plain, nocs (colour-coded), printed, or all (default: all; plain with --out)")
+    ap.add_argument("--out", type=Path, help="output folder of one rung's models (default: assets/icbin*/models; "
+                                            "models_eval/ is written beside it)")
     args = ap.parse_args(argv)
-    out = write_icbin_models(args.out)
+    rung = args.rung or ("plain" if args.out else "all")
+    if args.out and rung == "all":
+        ap.error("--out takes one rung: add --rung plain, nocs or printed")
     from dltpose.datasets.models_eval import ensure_models_eval, models_eval_dir
-    ev = models_eval_dir(out.parent)
-    for old in ev.glob("obj_*.ply"):         # made again from the models just written
-        old.unlink()
-    ensure_models_eval(out, ev)
-    print(f"wrote the built-in IC-BIN models to {out} and their evaluation models to {ev}")
+    plain_eval = models_eval_dir(ICBIN_MODELS_DIR.parent)
+    for r in (RUNGS if rung == "all" else (rung,)):
+        old_key = _cup_parts_key(RUNG_MODELS_DIRS[r]) if args.out is None and r != "plain" else None
+        out = write_icbin_models(args.out or RUNG_MODELS_DIRS[r], r)
+        ev = models_eval_dir(out.parent)
+        if r == "plain":
+            for old in ev.glob("obj_*.ply"):         # made again from the models just written
+                old.unlink()
+            ensure_models_eval(out, ev)
+            if args.out is None:
+                plain_eval = ev
+        else:
+            write_rung_models_eval(out, plain_eval)
+            if args.out is None:
+                ship_rung_convex_parts(out, replaces=old_key)
+        print(f"wrote the {r} rung of the built-in IC-BIN models to {out} and their evaluation models to {ev}")
     return 0
 
 

@@ -79,9 +79,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print JSON instead of a table")
     args = ap.parse_args(argv)
     if args.list:
-        for n in available_presets():
+        names = available_presets()
+        width = max(6, *(len(n) for n in names))
+        for n in names:
             p = load_preset(n)
-            print(f"{n:<6} {len(p.objects):>3} objects  {p.recipe.scene:<8}  {p.title}")
+            print(f"{n:<{width}} {len(p.objects):>3} objects  {p.recipe.scene:<8}  {p.title}")
         return 0
     d = describe(args.dataset, args.bop_path)
     if args.json:

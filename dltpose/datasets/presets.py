@@ -62,6 +62,7 @@ class DatasetPreset:
     builtin_models: Path | None = None
     source: Path | None = None                          # the YAML file(s) it came from
     custom: bool = False
+    extends: str | None = None                          # its YAML's ``extends:``: a variant of that preset
 
     @property
     def obj_ids(self) -> list[int]:
@@ -217,12 +218,34 @@ def parse_preset(d: dict, path: Path, custom: bool = False) -> DatasetPreset:
 
 def load_preset(name: str) -> DatasetPreset:
     """The built-in preset of a BOP dataset (``icbin``, ``lmo``, ``ycbv``, ``tless``, ``tudl``,
-    ``itodd``, ``hb``, ``lm``). For custom datasets use :func:`dltpose.datasets.open_dataset`."""
+    ``itodd``, ``hb``, ``lm``) or of a variant of one (``icbin-nocs``, ...). For custom datasets
+    use :func:`dltpose.datasets.open_dataset`."""
     path = PRESETS_DIR / f"{name}.yaml"
     if name == GENERIC or not path.is_file():
         raise DatasetNotFoundError(f"no preset named {name!r}; presets: {', '.join(available_presets())} "
                                    "(a custom dataset is a folder ROOT/NAME/models/*.ply given with --bop-path ROOT)")
-    return parse_preset(read_yaml(path), path)
+    d = read_yaml(path)
+    preset = parse_preset(_resolve_extends(d, path, ()), path)
+    return replace(preset, extends=str(d["extends"])) if "extends" in d else preset
+
+
+def _resolve_extends(d: dict, path: Path, chain: tuple[str, ...]) -> dict:
+    """A preset mapping with ``extends: BASE`` replaced by BASE's fields (resolved the same way)
+    overridden by its own (:func:`merge`); the extending preset must give its own ``name``."""
+    if "extends" not in d:
+        return d
+    base = d["extends"]
+    if not isinstance(base, str) or base == GENERIC or not (PRESETS_DIR / f"{base}.yaml").is_file():
+        raise ConfigError(path, "extends", f"expected the name of a preset ({', '.join(available_presets())}), "
+                                           f"got {base!r}")
+    if base in chain or base == path.stem:
+        cycle = " -> ".join(chain + (path.stem, base))
+        raise ConfigError(path, "extends", f"presets extend each other in a cycle: {cycle}")
+    if "name" not in d:
+        raise ConfigError(path, "name", "missing field (a preset that extends another needs its own name)")
+    base_path = PRESETS_DIR / f"{base}.yaml"
+    over = {k: v for k, v in d.items() if k != "extends"}
+    return merge(_resolve_extends(read_yaml(base_path), base_path, chain + (path.stem,)), over)
 
 
 def custom_preset(name: str, dataset_dir: Path, obj_ids: list[int]) -> DatasetPreset:

@@ -3,9 +3,13 @@
     open_dataset("icbin")                      # no root: built-in stand-in models (one notice line)
     open_dataset("ycbv", bop_path="/data/bop") # ROOT/ycbv/models/obj_000001.ply ...
     open_dataset("mybin", bop_path=ROOT)       # custom: ROOT/mybin/models/*.ply [+ dataset.yaml, camera.json]
+    open_dataset("icbin-nocs")                 # a variant (extends: icbin): its built-in models
 
 The BOP root comes from ``bop_path`` (the CLIs' ``--bop-path``) or the ``BOP_PATH`` environment
-variable. Everything returned is in BOP units: models in mm, camera K in px.
+variable. A variant preset (one that ``extends`` another, e.g. the IC-BIN rungs ``icbin-nocs``) is
+no BOP dataset: under a root it reads ``ROOT/NAME/models`` when that holds models (generated data
+carries a copy), else its built-in models, as without a root. Everything returned is in BOP
+units: models in mm, camera K in px.
 """
 from __future__ import annotations
 
@@ -77,6 +81,24 @@ def _check_models(preset: DatasetPreset, models_dir: Path, infos: dict[int, Mode
                                        f"dltpose.datasets.models_info --models {models_dir})")
 
 
+def _builtin(preset: DatasetPreset, why: str) -> DatasetSource:
+    """The preset's built-in models (one notice line per dataset and process)."""
+    name = preset.name
+    if name not in _noticed:
+        _noticed.add(name)
+        base = preset.extends
+        if base:
+            real = (f"{name} is a variant of {base} with no data of its own; for {base}'s real models, "
+                    f"--dataset {base} and {_download_hint(base)}")
+        else:
+            real = f"for the real ones, {_download_hint(name)}"
+        note(f"{preset.title.split(' (')[0]}: {why}, so using the built-in stand-in models in "
+             f"{preset.builtin_models}; {real}")
+    infos = load_models_info(models_info_path(preset.builtin_models))
+    _check_models(preset, preset.builtin_models, infos)
+    return DatasetSource(preset, None, preset.builtin_models, infos, builtin=True)
+
+
 def open_dataset(name: str, bop_path: str | Path | None = None) -> DatasetSource:
     """Resolve ``name`` to its preset and models (see the module docstring for the search order)."""
     root = bop_root(bop_path)
@@ -93,13 +115,7 @@ def open_dataset(name: str, bop_path: str | Path | None = None) -> DatasetSource
                 f"dataset {name!r} needs its object models, and no BOP root was given (--bop-path ROOT, or "
                 f"{BOP_PATH_ENV}, which is not set); the models are looked for at ROOT/{name}/{preset.models_dir}/"
                 f"obj_000001.ply ...: {_download_hint(name)}")
-        if name not in _noticed:
-            _noticed.add(name)
-            note(f"{preset.title.split(' (')[0]}: no BOP root given, so using the built-in stand-in models in "
-                 f"{preset.builtin_models}; for the real ones, {_download_hint(name)}")
-        infos = load_models_info(models_info_path(preset.builtin_models))
-        _check_models(preset, preset.builtin_models, infos)
-        return DatasetSource(preset, None, preset.builtin_models, infos, builtin=True)
+        return _builtin(preset, "no BOP root given")
 
     if not root.is_dir():
         raise DatasetNotFoundError(f"BOP root {root} does not exist (from --bop-path or {BOP_PATH_ENV})")
@@ -107,6 +123,8 @@ def open_dataset(name: str, bop_path: str | Path | None = None) -> DatasetSource
     if known:
         preset = load_preset(name)
         models_dir = dataset_dir / preset.models_dir
+        if preset.extends and preset.builtin_models is not None and not model_ids(models_dir):
+            return _builtin(preset, f"no {models_dir}")          # a variant has no BOP download
         if not model_ids(models_dir):
             raise DatasetNotFoundError(f"dataset {name!r}: no models at {models_dir}/obj_000001.ply ...; "
                                        f"{_download_hint(name)}")
