@@ -5,6 +5,8 @@
     RUN/models/NAME/model.json     the model card (:mod:`dltpose.learn.model_card`)
     RUN/models/NAME/last.pt        checkpoint after every epoch; best.pt: lowest validation loss
     RUN/models/NAME/tb/            TensorBoard logs
+    RUN/models/NAME/curve.json     the learning curve (``dltpose.train --curve-every``, :mod:`dltpose.train.curve`)
+    RUN/models/NAME/curve/samples_NNNNNNNNN.pt   the weights at each of its points
     RUN/detector/last.pt, best.pt  the Mask R-CNN detector (:mod:`dltpose.detector.train`)
     RUN/results/METHOD_DATASET-SPLIT.csv          BOP'19 estimates (with ICP)
     RUN/results/METHOD-noicp_DATASET-SPLIT.csv    the same network outputs before ICP
@@ -31,6 +33,7 @@ EVAL, EVAL_NOICP = "eval", "eval_noicp"
 DIAGNOSIS = "diagnosis"
 MODEL_CARD = "model.json"
 LAST, BEST = "last.pt", "best.pt"
+CURVE, CURVE_DIR = "curve.json", "curve"
 ALL_OBJECTS = "all"
 
 
@@ -74,6 +77,21 @@ def best_or_last(folder: str | Path) -> Path:
     """``best.pt`` when the folder holds it, else ``last.pt`` (a run stopped before validating)."""
     best = best_checkpoint(folder)
     return best if best.is_file() else last_checkpoint(folder)
+
+
+def curve_path(model_folder: str | Path) -> Path:
+    """The learning-curve document of one model (:mod:`dltpose.train.curve`)."""
+    return Path(model_folder) / CURVE
+
+
+def snapshot_path(model_folder: str | Path, samples: int) -> Path:
+    """The weights of one model after ``samples`` training samples (a learning curve's point)."""
+    return Path(model_folder) / CURVE_DIR / f"samples_{int(samples):09d}.pt"
+
+
+def curve_plot_path(folder: str | Path) -> Path:
+    """The learning-curve picture ``dltpose.analysis --curve --out DIR`` writes in DIR."""
+    return Path(folder) / "curve.png"
 
 
 def detector_dir(run: str | Path) -> Path:

@@ -3,6 +3,7 @@
     python -m dltpose.analysis --dataset icbin [--bop-path ROOT] --out DIR [--sigma 2] [--seed 0]
     python -m dltpose.analysis --run RUN --data DATA [--dataset icbin] [--split test] [--max-images N]
         [--error-budget [--sigmas 1 2 5 10 20]] [--json] [--out DIR] [--device auto|cpu|cuda[:N]] [--seed 0]
+    python -m dltpose.analysis --run RUN --data DATA --split val --curve [--no-icp] [--max-images N] [--out DIR]
 
 Without ``--run``: the paper's Fig. 5 / Fig. S.1 on simulated noise (:mod:`dltpose.analysis.surface`):
 per object, radial noise of ``--sigma`` mm on exact surface points, the DLT's surface-error
@@ -19,6 +20,12 @@ pose fits better). ``--error-budget`` adds the oracle maps with Gaussian radial 
 or with ``--json`` one JSON document; ``--out DIR`` writes DIR/diagnosis.json, the results CSVs
 (DIR/results/), their scores (DIR/eval/METHOD/scores.json) and, with the error budget,
 DIR/error_budget.png.
+
+With ``--run ... --curve``: the run's learning curve (``dltpose.train --curve-every``) scored
+through the pose stage (:mod:`dltpose.analysis.curve`): every snapshot's radial MAE, surface
+error p50 and AR without and (unless ``--no-icp``) with ICP, against samples seen and training
+minutes, beside the untrained, mean-radius and oracle baselines; ``--out DIR`` writes
+DIR/curve.json and DIR/curve.png. Score curves on a validation split, not on the test split.
 """
 from __future__ import annotations
 
@@ -92,6 +99,9 @@ def parser() -> argparse.ArgumentParser:
     dg.add_argument("--sigmas", type=float, nargs="+", metavar="MM",
                     help="noise sigmas (mm) of the error budget (default 1 2 5 10 20)")
     dg.add_argument("--json", action="store_true", help="print the diagnosis as one JSON document instead of tables")
+    dg.add_argument("--curve", action="store_true",
+                    help="score every learning-curve snapshot of the run (dltpose.train --curve-every) instead")
+    dg.add_argument("--no-icp", action="store_true", help="with --curve: score without ICP only (faster)")
     add_device_argument(dg)
     return ap
 
@@ -113,6 +123,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         ap.error("--bop-path is for the simulated-noise mode; the diagnosis reads --data")
     if args.max_images is not None and args.max_images < 1:
         ap.error("--max-images must be >= 1")
+    if args.curve and args.error_budget:
+        ap.error("--curve and --error-budget are separate analyses: run them one at a time")
+    if args.no_icp and not args.curve:
+        ap.error("--no-icp belongs to --curve")
+    if args.curve:
+        from dltpose.analysis.curve import format_curve, score_curve
+        from dltpose.cli import choose_device
+        doc = score_curve(args.run, args.data, args.dataset, args.split, max_images=args.max_images,
+                          icp=not args.no_icp, device=choose_device(args.device), seed=args.seed, out=args.out)
+        print(json.dumps(doc, indent=1) if args.json else format_curve(doc))
+        if args.out is not None:
+            note(f"wrote {args.out / 'curve.json'} and {args.out / 'curve.png'}")
+        return 0
     if args.sigmas is not None and not args.error_budget:
         ap.error("--sigmas needs --error-budget")
     if args.sigmas is not None and any(not (s > 0) for s in args.sigmas):

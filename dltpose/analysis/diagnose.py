@@ -363,10 +363,13 @@ def _ar(scores: dict, obj_id: int) -> dict:
 
 def diagnose(run: Path, data: Path, dataset: str = "icbin", split: str = "test", *, max_images: int | None = None,
              error_budget: bool = False, sigmas_mm: Sequence[float] = SIGMAS_MM, out: Path | None = None,
-             device: str | torch.device = "cpu", seed: int = 0) -> dict:
+             device: str | torch.device = "cpu", seed: int = 0,
+             snapshots: Sequence[tuple[str, dict]] = (), icp: bool = True) -> dict:
     """The diagnosis document of ``run`` on ``data/dataset/split`` (see the module docstring);
     with ``out``, also writes OUT/results/*.csv, OUT/eval/METHOD/scores.json (and, with the error
-    budget, OUT/error_budget.png)."""
+    budget, OUT/error_budget.png). ``snapshots``: more predictors, (name, ``{obj_id: PoseModel}``)
+    each, scored like the network (a learning curve's points, :mod:`dltpose.analysis.curve`);
+    ``icp=False`` skips ICP for every predictor (its AR is then reported as None)."""
     t_start = time.perf_counter()
     run, data = Path(run), Path(data)
     dataset_dir = data / dataset
@@ -413,10 +416,11 @@ def diagnose(run: Path, data: Path, dataset: str = "icbin", split: str = "test",
             made[o] = by_base[id(b)]
         return made
 
-    preds = [Predictor("network", wrap(Recorded, trained), True),
-             Predictor("untrained", wrap(Recorded, untrained), True),
-             Predictor("mean-radius", wrap(MeanRadius, oracles, cache=cache), True),
-             Predictor("oracle", wrap(Recorded, oracles), True)]
+    preds = [Predictor("network", wrap(Recorded, trained), icp),
+             Predictor("untrained", wrap(Recorded, untrained), icp),
+             Predictor("mean-radius", wrap(MeanRadius, oracles, cache=cache), icp),
+             Predictor("oracle", wrap(Recorded, oracles), icp)]
+    preds += [Predictor(label, wrap(Recorded, models), icp) for label, models in snapshots]
     if error_budget:
         preds += [Predictor(noise_name(s), wrap(NoisyRadial, oracles, cache=cache, sigma_mm=float(s), seed=int(seed)),
                             False, budget=True, sigma_mm=float(s)) for s in sigmas_mm]
@@ -490,7 +494,7 @@ def diagnose(run: Path, data: Path, dataset: str = "icbin", split: str = "test",
     for pr in preds:
         if pr.budget:
             continue
-        doc["overall"][pr.name] = {"AR": float(scores[f"{pr.name}/icp"].get("AR", 0.0)),
+        doc["overall"][pr.name] = {"AR": float(scores[f"{pr.name}/icp"].get("AR", 0.0)) if icp else None,
                                    "AR_noicp": float(scores[f"{pr.name}/noicp"].get("AR", 0.0))}
     for o in obj_ids:
         block = {"instances": len(preds[0].tallies.get(o, Tally()).instances), "predictors": {}}
@@ -498,8 +502,9 @@ def diagnose(run: Path, data: Path, dataset: str = "icbin", split: str = "test",
             if pr.budget:
                 continue
             s = summarise(pr.tallies.get(o, Tally()))
-            s["scores"], s["scores_noicp"] = _ar(scores[f"{pr.name}/icp"], o), _ar(scores[f"{pr.name}/noicp"], o)
-            s["AR"], s["AR_noicp"] = s["scores"]["AR"], s["scores_noicp"]["AR"]
+            s["scores"] = _ar(scores[f"{pr.name}/icp"], o) if icp else None
+            s["scores_noicp"] = _ar(scores[f"{pr.name}/noicp"], o)
+            s["AR"], s["AR_noicp"] = (s["scores"]["AR"] if icp else None), s["scores_noicp"]["AR"]
             s["per_instance"] = pr.tallies.get(o, Tally()).instances
             block["predictors"][pr.name] = s
         doc["objects"][str(o)] = block
@@ -657,7 +662,7 @@ def format_diagnosis(doc: dict) -> str:
                          f"{_f(p['rigid_residual_mm_p50'], '.1f', 9)} {_f(p['spread_ratio_p50'], '.2f')} "
                          f"{_f(p['turned_better'], '.2f')}")
     lines.append("")
-    lines.append("all objects: " + "; ".join(f"{n} AR {v['AR']:.3f} / {v['AR_noicp']:.3f} without ICP"
+    lines.append("all objects: " + "; ".join(f"{n} AR {_f(v['AR'], '.3f', 0)} / {v['AR_noicp']:.3f} without ICP"
                                              for n, v in doc["overall"].items()))
     if "error_budget" in doc:
         lines.append("")

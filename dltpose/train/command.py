@@ -3,7 +3,8 @@
     python -m dltpose.train --data DIR --dataset icbin [--split train_pbr] [--obj-ids 1,2 | --per-dataset]
         [--backbone resnet18] [--decoder-width W] [--min-visib 0.1] [--mix-images 8] [--epochs E] [--batch-size B] [--crop-size 128] [--input xyz|minmax] [--lr 1e-3]
         [--val-fraction 0.1] [--workers K] [--seed S] [--max-steps N] [--pretrained FILE.pth]
-        [--pseudo-symmetries auto|none|FILE.json] [--device auto|cpu|cuda[:N]] [--out RUN] [--resume]
+        [--pseudo-symmetries auto|none|FILE.json] [--curve-every SAMPLES] [--device auto|cpu|cuda[:N]]
+        [--out RUN] [--resume]
 
 DIR is the folder given to ``datagen.render --out``: it holds ``DIR/DATASET/SPLIT/...`` (BOP
 layout + ``gt/IMID.exr``) with ``DIR/DATASET/{models,keypoints}``. One model per object by
@@ -32,6 +33,7 @@ import time
 from typing import Sequence
 
 from dltpose.cli import add_device_argument, check_output_dir
+from dltpose.learn.backbones import BACKBONES, pretrained_check
 from dltpose.learn.inputs import INPUT_MODES
 from dltpose.learn.network import HEADS
 from dltpose.train.loop import TrainConfig, train
@@ -52,7 +54,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--obj-ids", type=_ids, help="objects to train (default: all of models_info)")
     g.add_argument("--per-dataset", action="store_true", help="one network for all objects instead of one each")
-    ap.add_argument("--backbone", default="resnet18", choices=("resnet18", "resnet34", "resnet50", "resnet101", "resnet152"))
+    ap.add_argument("--backbone", default="resnet18", choices=BACKBONES, metavar="NAME",
+                    help=f"encoder: {', '.join(BACKBONES)} (resnetD-wM: slim ResNets for a few CPU cores, "
+                         f"dltpose.learn.backbones; --pretrained fits the torchvision ones only)")
     ap.add_argument("--decoder-width", type=int, help="decoder width w: stages of 8w, 4w, 2w, w, w channels "
                     "(default: the encoder's skip widths; 16 is a fast CPU setting)")
     ap.add_argument("--min-visib", type=float, default=0.1, help="train on instances at least this visible")
@@ -84,6 +88,10 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
     ap.add_argument("--weights", type=float, nargs=3, default=[0.6, 0.2, 0.2], metavar=("L1", "L2", "L3"))
     ap.add_argument("--symmetric-weights", type=float, nargs=3, default=[1.0, 0.0, 0.0], metavar=("L1", "L2", "L3"))
     ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--curve-every", type=int, metavar="SAMPLES",
+                    help="record a learning-curve point every SAMPLES training samples (and one at 0): the weights "
+                         "and the validation crops' radial error and DLT surface error, in RUN/models/NAME/curve.json "
+                         "(score its points through the pose stage with python -m dltpose.analysis --run RUN --curve)")
     add_device_argument(ap)
     ap.add_argument("--out", default="runs/dltpose", help="run folder (default runs/dltpose)")
     ap.add_argument("--resume", action="store_true", help="continue from each model's last.pt")
@@ -95,8 +103,15 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
         ap.error("--epochs, --batch-size and --mix-images must be >= 1 and --crop-size a positive multiple of 32")
     if not 0.0 <= a.val_fraction < 1.0:
         ap.error(f"--val-fraction must be in [0, 1), got {a.val_fraction}")
+    if a.curve_every is not None and a.curve_every < 1:
+        ap.error(f"--curve-every must be >= 1 samples, got {a.curve_every}")
     if a.head == "offsets" and a.input != "xyz":
         ap.error("--head offsets reads the pixel's camera-frame point: it needs --input xyz")
+    if a.pretrained is not None:
+        try:
+            pretrained_check(a.backbone)
+        except ValueError as exc:
+            ap.error(f"--pretrained: {exc}")
     if a.radial_twins and a.pseudo_symmetries == "none":
         ap.error("--radial-twins takes the minimum over the pseudo-symmetries: give --pseudo-symmetries auto or FILE.json")
     check_output_dir(a.out)
@@ -104,7 +119,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
                       backbone=a.backbone, decoder_width=a.decoder_width, min_visib=a.min_visib, mix_images=a.mix_images, epochs=a.epochs, batch_size=a.batch_size, crop_size=a.crop_size, input=a.input, head=a.head, lr=a.lr,
                       patience=a.patience, val_fraction=a.val_fraction, workers=a.workers, seed=a.seed,
                       max_steps=a.max_steps, pretrained=a.pretrained, pseudo_symmetries=a.pseudo_symmetries, radial_twins=a.radial_twins, schedule=a.schedule,
-                      weights=list(a.weights), symmetric_weights=list(a.symmetric_weights), augment=not a.no_augment, check_files=not a.skip_file_check,
+                      weights=list(a.weights), symmetric_weights=list(a.symmetric_weights), augment=not a.no_augment, curve_every=a.curve_every, check_files=not a.skip_file_check,
                       device=a.device, out=a.out)
     return cfg, a.resume
 

@@ -29,6 +29,7 @@ from dltpose.learn.samples import (ImageGroupedSampler, InstanceDataset, check_s
                                    load_object_specs)
 from dltpose.learn.splits import split_scene_ids
 from dltpose.pose.dlt import solve_dlt
+from dltpose.train.curve import CurveRecorder, ValidationCrops
 from dltpose.train.distributed import Dist, RankSlice, init_distributed
 from dltpose.train.pseudo_symmetries import pseudo_symmetry_transforms
 
@@ -64,6 +65,7 @@ class TrainConfig:
     min_visib: float = 0.1
     mix_images: int = 8                       # a batch mixes the instances of this many images
     check_files: bool = True                  # read every frame's file structure before training
+    curve_every: int | None = None            # a learning-curve point every this many samples (dltpose.train.curve)
     device: str = "auto"
     out: str = "runs/dltpose"
 
@@ -194,6 +196,7 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
     else:
         sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, mode="min", factor=0.1, patience=cfg.patience)
     start_epoch, best, history, step = 0, math.inf, [], 0
+    samples, train_seconds, curve_state = 0, 0.0, None
     last = runs.last_checkpoint(out)
     if resume and last.is_file():
         ck = load_checkpoint(last, map_location=device)
@@ -203,6 +206,8 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])
         start_epoch, best, history, step = ck["epoch"] + 1, ck["best_val"], ck["history"], ck["step"]
+        samples = int(ck.get("samples", step * cfg.batch_size * dist.world))
+        train_seconds, curve_state = float(ck.get("train_seconds", 0.0)), ck.get("curve")
         set_rng_state(ck["rng"])
         if dist.main:
             note(f"{name}: resuming from {last} after epoch {ck['epoch'] + 1}")
@@ -233,6 +238,18 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
     loader_kw = dict(batch_size=cfg.batch_size, num_workers=cfg.workers, pin_memory=device.type == "cuda",
                      persistent_workers=False)
     n_obj = len(obj_ids)
+    curve = None
+    if cfg.curve_every and dist.main:
+        val_crops = ValidationCrops(DataLoader(val_ds, sampler=ImageGroupedSampler(val_ds, shuffle=False),
+                                               batch_size=cfg.batch_size), obj_ids,
+                                    [specs[o].keypoints for o in obj_ids])
+        curve = CurveRecorder(out, cfg.curve_every, val_crops,
+                              {"model": name, "obj_ids": obj_ids, "batch_size": cfg.batch_size, "world": dist.world,
+                               "val_scenes": val_scenes, "config": asdict(cfg)},
+                              **(curve_state or {}))
+        if curve.due(samples):
+            curve.record(core, device, samples=samples, step=step, train_seconds=train_seconds,
+                         lr=opt.param_groups[0]["lr"], network=network_config(core))
     for epoch in range(start_epoch, cfg.epochs):
         torch.manual_seed(_epoch_seed(cfg.seed, epoch))
         sampler.set_epoch(epoch)
@@ -243,6 +260,7 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
         bar = tqdm(total=steps, desc=f"{name} epoch {epoch + 1}/{cfg.epochs}", unit="step", file=sys.stderr,
                    disable=None if dist.main else True)
         t0, seen, run_loss = time.perf_counter(), 0, 0.0
+        t_mark = t0
         for i, batch in enumerate(loader):
             if i >= steps:
                 break
@@ -255,7 +273,17 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
                 sched.step()
             step += 1
             seen += int(batch["input"].shape[0]) * dist.world
+            samples += int(batch["input"].shape[0]) * dist.world
             lv = float(loss.detach())
+            now = time.perf_counter()
+            train_seconds += now - t_mark
+            t_mark = now
+            if curve is not None:
+                curve.add_loss(lv)
+                if curve.due(samples):
+                    curve.record(core, device, samples=samples, step=step, train_seconds=train_seconds,
+                                 lr=opt.param_groups[0]["lr"], network=network_config(core))
+                    t_mark = time.perf_counter()
             run_loss += (lv - run_loss) / (i + 1)             # the epoch's mean training loss
             if tb is not None:
                 tb.add_scalar("train/total", lv, step)
@@ -273,7 +301,7 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
         best = min(best, val)
         lr = opt.param_groups[0]["lr"]
         history.append({"epoch": epoch + 1, "train_loss": run_loss, "val_loss": val, "lr": lr, "step": step,
-                        "seconds": time.perf_counter() - t0})
+                        "seconds": time.perf_counter() - t0, "samples": samples, "train_seconds": train_seconds})
         if dist.main:
             tb.add_scalar("val/total", val, step)
             tb.add_scalar("train/lr", lr, step)
@@ -281,7 +309,8 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
             state = {"kind": KIND, "obj_ids": obj_ids, "network": network_config(core),
                      "model": core.state_dict(), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
                      "epoch": epoch, "step": step, "best_val": best, "history": history, "rng": rng_state(),
-                     "crop_size": cfg.crop_size}
+                     "crop_size": cfg.crop_size, "samples": samples, "train_seconds": train_seconds,
+                     "curve": curve.state() if curve is not None else None}
             save_checkpoint(last, state)
             if improved:
                 save_checkpoint(runs.best_checkpoint(out), state)
