@@ -26,6 +26,7 @@ import yaml
 from dltpose.assets import PIPELINE_PRESETS_DIR
 from dltpose.cli import DEVICE_HELP, device_name
 from dltpose.errors import DltposeError
+from dltpose.learn.backbones import BACKBONES, pretrained_check
 
 PRESETS_DIR = PIPELINE_PRESETS_DIR
 DEFAULT_PRESET = "tiny"
@@ -118,7 +119,8 @@ SCHEMA: dict[str, Any] = {
         "workers": _int(2, 0, "data loading processes", hashed=False),
     },
     "train": {
-        "backbone": _str("resnet18", ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")),
+        "backbone": _str("resnet18", BACKBONES, "encoder: a torchvision ResNet or a slim resnetD-wM "
+                         "(dltpose.learn.backbones)"),
         "decoder_width": _int(None, help="decoder width w (null: the encoder's skip widths)", null=True),
         "crop_size": _int(128, 32, "network input side, px (multiple of 32)"),
         "input": _str("xyz", ("xyz", "minmax"), "network input: xyz (RGB + metric points) or minmax (the paper's)"),
@@ -367,6 +369,11 @@ def resolve(cfg: Mapping[str, Any]) -> dict[str, Any]:
         raise ConfigError(f"config key train.crop_size: must be a multiple of 32, got {out['train']['crop_size']}")
     if out["train"]["head"] == "offsets" and out["train"]["input"] != "xyz":
         raise ConfigError("config key train.head: offsets reads the pixel's camera-frame point and needs train.input: xyz")
+    if out["train"]["pretrained"] is not None:
+        try:
+            pretrained_check(out["train"]["backbone"])
+        except ValueError as exc:
+            raise ConfigError(f"config key train.pretrained: {exc}") from None
     if out["train"]["radial_twins"] and out["train"]["pseudo_symmetries"] == "none":
         raise ConfigError("config key train.radial_twins: takes the minimum over the pseudo-symmetries; "
                           "set train.pseudo_symmetries (auto or a JSON file)")

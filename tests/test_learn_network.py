@@ -11,8 +11,8 @@ import torchvision
 from dltpose.learn.losses import (LossWeights, hard_bins, nocs_affines_from_rotations, nocs_loss,
                             pseudo_symmetric_loss, radial_loss, soft_bins, stack_affines,
                             straight_through_bins, total_loss)
-from dltpose.learn.network import (BACKBONES, PretrainedWeightsError, RadialNet, build_network,
-                             count_parameters, network_config)
+from dltpose.learn.network import (BACKBONES, SLIM_BACKBONES, TORCHVISION_BACKBONES, PretrainedWeightsError,
+                                   RadialNet, SlimResNet, build_network, count_parameters, network_config)
 
 
 def rot(axis: str, deg: float) -> np.ndarray:
@@ -317,7 +317,8 @@ def test_state_dict_keys_config_roundtrip_and_parameter_count():
     assert count_parameters(net.encoder) == 11_689_512 - 513_000 + 64 * 49
     assert count_parameters(net) == sum(p.numel() for p in net.parameters())
     assert net.decoder_widths == (256, 128, 64, 64, 32)
-    assert BACKBONES == ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
+    assert TORCHVISION_BACKBONES == ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
+    assert BACKBONES == TORCHVISION_BACKBONES + SLIM_BACKBONES
     with pytest.raises(ValueError, match="backbone"):
         RadialNet(4, backbone="vgg16")
     sync = torch.nn.SyncBatchNorm.convert_sync_batchnorm(rebuilt)
@@ -375,3 +376,146 @@ def test_overfit_one_sample():
         losses.append(loss.item())
     assert all(math.isfinite(v) for v in losses)
     assert min(losses[-5:]) < losses[0] / 5
+
+
+# --------------------------------------------------------------------------- slim backbones
+
+SLIM = ("resnet18-w0.5", "resnet18-w0.25", "resnet10-w0.5", "resnet10-w0.25")
+#: (stem, layer1, layer2, layer3, layer4) channels and BasicBlocks per stage of each slim backbone
+SLIM_WIDTHS = {"resnet18-w0.5": ((32, 32, 64, 128, 256), 2), "resnet18-w0.25": ((16, 16, 32, 64, 128), 2),
+               "resnet10-w0.5": ((32, 32, 64, 128, 256), 1), "resnet10-w0.25": ((16, 16, 32, 64, 128), 1)}
+
+
+def test_slim_backbone_names():
+    assert SLIM_BACKBONES == SLIM
+    assert set(SLIM_WIDTHS) == set(SLIM)
+
+
+@pytest.mark.parametrize("backbone", SLIM)
+@pytest.mark.parametrize("crop", [32, 64])
+def test_slim_backbones_output_shapes(backbone, crop):
+    torch.manual_seed(0)
+    for dw in (None, 8):
+        net = RadialNet(n_keypoints=4, backbone=backbone, n_objects=2, in_channels=6, decoder_width=dw).eval()
+        with torch.no_grad():
+            out = net(torch.randn(3, 6, crop, crop), torch.tensor([0, 1, 1]))
+        assert out["radial"].shape == (3, 4, crop, crop) and out["nocs"].shape == (3, 3, crop, crop)
+        assert (out["radial"] > 0).all() and torch.isfinite(out["nocs"]).all()
+
+
+@pytest.mark.parametrize("backbone", SLIM)
+def test_slim_encoder_stage_widths_strides_and_default_decoder(backbone):
+    torch.manual_seed(0)
+    (c_stem, c1, c2, c3, c4), n_blocks = SLIM_WIDTHS[backbone]
+    net = RadialNet(n_keypoints=4, backbone=backbone, in_channels=6).eval()
+    e = net.encoder
+    assert isinstance(e, SlimResNet)
+    x = torch.randn(1, 6, 64, 96)
+    with torch.no_grad():
+        s2 = e.relu(e.bn1(e.conv1(x)))
+        s4 = e.layer1(e.maxpool(s2))
+        s8 = e.layer2(s4)
+        s16 = e.layer3(s8)
+        s32 = e.layer4(s16)
+        s1 = net.input_block(x)
+    assert tuple(s2.shape) == (1, c_stem, 32, 48)
+    assert tuple(s4.shape) == (1, c1, 16, 24)
+    assert tuple(s8.shape) == (1, c2, 8, 12)
+    assert tuple(s16.shape) == (1, c3, 4, 6)
+    assert tuple(s32.shape) == (1, c4, 2, 3)
+    assert s1.shape[1] == c1 // 2  # the input block: 32 x M
+    assert all(len(getattr(e, f"layer{i}")) == n_blocks for i in range(1, 5))
+    # the default decoder takes the skips' widths, which scale with the encoder
+    assert net.decoder_widths == (c3, c2, c1, c_stem, c1 // 2)
+    assert RadialNet(4, backbone=backbone, decoder_width=8).decoder_widths == (64, 32, 16, 8, 8)
+    # torchvision's module names, so the state-dict keys (and the decoder's skip wiring) are unchanged
+    keys = set(net.state_dict())
+    assert {"encoder.conv1.weight", "encoder.bn1.running_mean", "encoder.layer1.0.conv1.weight",
+            "encoder.layer2.0.downsample.0.weight", "encoder.layer4.0.bn2.bias"} <= keys
+    assert not any(k.startswith(("encoder.fc", "encoder.avgpool")) for k in keys)
+
+
+def _basic_block_params(c_in: int, c: int, downsample: bool) -> int:
+    """A BasicBlock's parameters by hand: two 3x3 convs without bias, two BNs (weight + bias), and
+    the 1x1 conv + BN of its downsample."""
+    n = 9 * c_in * c + 9 * c * c + 2 * (2 * c)
+    return n + (c_in * c + 2 * c if downsample else 0)
+
+
+def test_slim_parameter_count_by_hand():
+    torch.manual_seed(0)
+    net = RadialNet(n_keypoints=4, backbone="resnet10-w0.5", in_channels=6, decoder_width=8)
+    stem = 6 * 32 * 7 * 7 + 2 * 32                     # conv1 (no bias) + bn1
+    blocks = (_basic_block_params(32, 32, False) + _basic_block_params(32, 64, True)
+              + _basic_block_params(64, 128, True) + _basic_block_params(128, 256, True))
+    assert count_parameters(net.encoder) == stem + blocks == 1_234_944
+    # resnet18-w0.25: two blocks per stage, only each stage's first one (past layer1) has a downsample
+    net = RadialNet(n_keypoints=4, backbone="resnet18-w0.25", in_channels=4)
+    stem = 4 * 16 * 49 + 2 * 16
+    blocks = sum(_basic_block_params(a, b, d) + _basic_block_params(b, b, False)
+                 for a, b, d in ((16, 16, False), (16, 32, True), (32, 64, True), (64, 128, True)))
+    assert count_parameters(net.encoder) == stem + blocks
+    # the same class at width 1 is torchvision's ResNet-18 trunk, tensor for tensor
+    ref = torchvision.models.resnet18(weights=None)
+    full = SlimResNet(3, 64, (64, 128, 256, 512), (2, 2, 2, 2))
+    ref_shapes = {k: v.shape for k, v in ref.state_dict().items() if not k.startswith("fc.")}
+    assert {k: v.shape for k, v in full.state_dict().items()} == ref_shapes
+    assert count_parameters(full) == 11_689_512 - 513_000
+
+
+def test_bad_backbone_names_raise_one_clear_error():
+    for bad in ("resnet18-w0.3", "resnet10", "resnet34-w0.5", "mobilenet", "resnet18-w0.50"):
+        with pytest.raises(ValueError, match=r"unknown backbone .*resnet18-w0\.25.*resnet10-w0\.5"):
+            RadialNet(4, backbone=bad)
+        with pytest.raises(ValueError, match="unknown backbone"):
+            build_network({"n_keypoints": 4, "backbone": bad})
+
+
+def test_pretrained_weights_fit_torchvision_backbones_only(tmp_path):
+    path = tmp_path / "resnet18.pth"
+    torch.save(torchvision.models.resnet18(weights=None).state_dict(), path)
+    with pytest.raises(PretrainedWeightsError, match="resnet18.pth.*torchvision backbones.*resnet18-w0.5"):
+        RadialNet(4, backbone="resnet18-w0.5", pretrained=path)
+    with pytest.raises(PretrainedWeightsError, match="random weights"):
+        RadialNet(4, backbone="resnet10-w0.25", pretrained=tmp_path / "missing.pth")
+
+
+def test_slim_checkpoint_and_model_card_round_trip_through_inference_loading(tmp_path):
+    """A run folder with a slim network (checkpoint + model card as training writes them) loads
+    through dltpose.infer's own path into the same network: same config, same outputs."""
+    from dltpose import runs
+    from dltpose.infer.models import load_pose_models
+    from dltpose.learn.checkpoint import save_checkpoint
+    from dltpose.learn.model_card import KIND, ModelCard, ObjectCard
+
+    torch.manual_seed(0)
+    net = RadialNet(n_keypoints=4, backbone="resnet18-w0.25", n_objects=2, in_channels=6)
+    net.train()
+    with torch.no_grad():                        # BN running statistics away from their initial values
+        for _ in range(3):
+            net(torch.randn(4, 6, 32, 32), torch.tensor([0, 1, 0, 1]))
+    net.eval()
+    folder = runs.model_dir(tmp_path, runs.model_name([1, 2], True))
+    folder.mkdir(parents=True)
+    save_checkpoint(runs.last_checkpoint(folder), {"kind": KIND, "obj_ids": [1, 2], "network": network_config(net),
+                                                   "model": net.state_dict(), "crop_size": 32})
+    kp = np.arange(12, dtype=np.float64).reshape(4, 3)
+    card = ModelCard(name=folder.name, dataset="icbin", obj_ids=[1, 2], network=network_config(net), crop_size=32,
+                     pad=1.2, objects={o: ObjectCard(kp, [], False, 50.0) for o in (1, 2)},
+                     parameters=count_parameters(net), input="xyz")
+    card.save(runs.model_card_path(folder))
+    assert ModelCard.load(runs.model_card_path(folder)).network["backbone"] == "resnet18-w0.25"
+
+    models = load_pose_models(tmp_path, torch.device("cpu"))
+    assert set(models) == {1, 2} and models[1] is models[2]
+    loaded = models[1].net
+    assert network_config(loaded) == network_config(net)
+    assert isinstance(loaded.encoder, SlimResNet) and loaded.decoder_widths == net.decoder_widths
+    x = torch.randn(3, 6, 64, 64, generator=torch.Generator().manual_seed(1))
+    idx = torch.tensor([1, 0, 1])
+    with torch.no_grad():
+        a, b = net(x, idx), loaded(x, idx)
+    assert torch.equal(a["radial"], b["radial"]) and torch.equal(a["nocs"], b["nocs"])
+    # and the card's config alone rebuilds the architecture (shapes of every tensor)
+    rebuilt = build_network(ModelCard.load(runs.model_card_path(folder)).network)
+    assert {k: v.shape for k, v in rebuilt.state_dict().items()} == {k: v.shape for k, v in net.state_dict().items()}

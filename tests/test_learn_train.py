@@ -214,3 +214,29 @@ def test_training_options_reach_the_card_and_inference(data, tmp_path, capsys):
             train_main(["--data", str(data), *COMMON, "--out", str(tmp_path / "bad"), "--epochs", "1", *extra])
         assert e.value.code == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_a_slim_backbone_trains_and_inference_rebuilds_it(data, tmp_path, capsys):
+    """--backbone resnet10-w0.25: the checkpoint and the model card record it, and inference's
+    loading path rebuilds the same network; --pretrained and an unknown name are argument errors."""
+    r = train(data, tmp_path / "slim", "--epochs", "1", "--max-steps", "1", "--backbone", "resnet10-w0.25")
+    assert r.returncode == 0, r.stderr[-3000:]
+    m = tmp_path / "slim" / "models" / "obj_000002"
+    card = json.loads((m / "model.json").read_text())
+    assert card["network"]["backbone"] == "resnet10-w0.25" and card["config"]["backbone"] == "resnet10-w0.25"
+    ck = torch.load(m / "last.pt", map_location="cpu", weights_only=True)
+    assert ck["network"]["backbone"] == "resnet10-w0.25"
+    assert ck["model"]["encoder.layer4.0.conv1.weight"].shape[0] == 128           # 512 x 0.25
+    from dltpose.infer.models import load_pose_models
+    from dltpose.learn.network import SlimResNet, network_config
+    net = load_pose_models(tmp_path / "slim", torch.device("cpu"))[2].net
+    assert isinstance(net.encoder, SlimResNet) and network_config(net) == ck["network"]
+    assert all(torch.equal(v, ck["model"][k]) for k, v in net.state_dict().items())
+
+    from dltpose.train.command import main as train_main
+    for extra, message in ((["--backbone", "resnet18-w0.5", "--pretrained", str(tmp_path / "r18.pth")],
+                            "torchvision backbones"), (["--backbone", "resnet18-w0.3"], "invalid choice")):
+        with pytest.raises(SystemExit) as e:
+            train_main(["--data", str(data), *COMMON, "--out", str(tmp_path / "bad"), "--epochs", "1", *extra])
+        assert e.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()

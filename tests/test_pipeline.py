@@ -327,6 +327,18 @@ def test_overrides_are_yaml_scalars_checked_against_the_schema():
         C.resolve(C.apply_overrides(C.defaults(), ["train.crop_size=48"]))
 
 
+def test_train_backbone_accepts_the_slim_resnets():
+    from dltpose.learn.backbones import BACKBONES, SLIM_BACKBONES
+    assert C.SCHEMA["train"]["backbone"].choices == BACKBONES
+    for name in SLIM_BACKBONES:
+        assert C.resolve(C.apply_overrides(C.defaults(), [f"train.backbone={name}"]))["train"]["backbone"] == name
+    with pytest.raises(C.ConfigError, match=r"not one of .*resnet10-w0\.25"):
+        C.apply_overrides(C.defaults(), ["train.backbone=resnet18-w0.3"])
+    with pytest.raises(C.ConfigError, match="train.pretrained: .*torchvision backbones"):
+        C.resolve(C.apply_overrides(C.defaults(), ["train.backbone=resnet18-w0.5", "train.pretrained=r18.pth"]))
+    C.resolve(C.apply_overrides(C.defaults(), ["train.pretrained=r18.pth"]))          # torchvision's: fine
+
+
 def test_config_files_layer_on_the_preset_and_round_trip(tmp_path):
     f = tmp_path / "mine.yaml"
     f.write_text("train: {epochs: 3}\nrender_train: {scenes: 4}\n")

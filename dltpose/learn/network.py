@@ -8,12 +8,16 @@
 
 Architecture (after PVNet's ResNet encoder-decoder, as the DLTPose paper uses it):
 
-* **Encoder**: a torchvision ResNet (``BACKBONES``) without its pooling and fc layers, with a
-  ``in_channels``-channel first convolution (RGB-D: 4). Its stages and strides:
-  stem ``conv1-bn1-relu`` (stride 2), ``maxpool + layer1`` (4), ``layer2`` (8), ``layer3`` (16),
-  ``layer4`` (32). ``layer4``'s output is the decoder's base.
+* **Encoder**: a ResNet (``BACKBONES``, :mod:`dltpose.learn.backbones`: torchvision's ResNet-18 ...
+  152, or a slim ``resnetD-wM``, D = 10 or 18 BasicBlock layers, widths x M = 0.5 or 0.25) without
+  pooling and fc layers, with a ``in_channels``-channel first convolution (RGB-D: 4). Its stages
+  and strides: stem ``conv1-bn1-relu`` (stride 2), ``maxpool + layer1`` (4), ``layer2`` (8),
+  ``layer3`` (16), ``layer4`` (32). ``layer4``'s output is the decoder's base. A slim encoder is a
+  :class:`SlimResNet`: the same module names and strides, stem ``64 M`` and stages
+  ``64 M, 128 M, 256 M, 512 M`` channels wide.
 * **Input block**: one 3x3 conv-BN-ReLU on the raw input (stride 1), so that the last decoder
-  stage sees full-resolution image features.
+  stage sees full-resolution image features. 32 channels (``INPUT_BLOCK_WIDTH``), ``32 M`` with a
+  slim encoder.
 * **Decoder**: five up-sampling stages, each ``bilinear x2 -> concat(skip) -> 2 x (3x3 conv-BN-ReLU)``.
   The **five skip connections**, in decoder order, are:
 
@@ -41,12 +45,14 @@ Architecture (after PVNet's ResNet encoder-decoder, as the DLTPose paper uses it
   the ``"xyz"`` input and ``diameters_mm`` (one per object).
 
 Decoder widths (output channels of the stages at strides 16, 8, 4, 2, 1): by default those of the
-encoder's skips ``(C_layer3, C_layer2, C_layer1, 64, 32)`` (ResNet-18/34: 256, 128, 64, 64, 32;
-ResNet-50/101/152: 1024, 512, 256, 64, 32); ``decoder_width=w`` gives ``(8w, 4w, 2w, w, w)``.
+skips ``(C_layer3, C_layer2, C_layer1, C_stem, C_input)`` (ResNet-18/34: 256, 128, 64, 64, 32;
+ResNet-50/101/152: 1024, 512, 256, 64, 32; a slim encoder's scale with it, ``resnet18-w0.5``:
+128, 64, 32, 32, 16; ``-w0.25``: 64, 32, 16, 16, 8); ``decoder_width=w`` gives ``(8w, 4w, 2w, w, w)``.
 All normalisation is ``nn.BatchNorm2d``, so ``nn.SyncBatchNorm.convert_sync_batchnorm`` works.
 
 State-dict keys are part of the checkpoint format and must stay stable: ``encoder.*`` (torchvision's
-own names: ``encoder.conv1``, ``encoder.bn1``, ``encoder.layer1`` ... ``encoder.layer4``),
+own names: ``encoder.conv1``, ``encoder.bn1``, ``encoder.layer1`` ... ``encoder.layer4``, for the
+slim encoders too),
 ``input_block.*``, ``decoder.0`` ... ``decoder.4`` (stride 16 ... 1) and ``head.*``.
 """
 from __future__ import annotations
@@ -58,10 +64,12 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 import torchvision
+from torchvision.models.resnet import BasicBlock
 
 from dltpose.errors import DltposeError
+from dltpose.learn.backbones import (BACKBONES, SLIM_BACKBONES, TORCHVISION_BACKBONES, check_backbone,  # noqa: F401
+                                     is_torchvision, pretrained_check, slim_spec)
 
-BACKBONES: tuple[str, ...] = ("resnet18", "resnet34", "resnet50", "resnet101", "resnet152")
 RADIAL_ACTIVATIONS: tuple[str, ...] = ("softplus", "relu")
 #: "radial": the head outputs the radial maps (the paper's); "offsets": it outputs, per pixel and
 #: keypoint, the keypoint's camera-frame position and the radial map is its distance to the pixel's
@@ -72,7 +80,7 @@ HEADS: tuple[str, ...] = ("radial", "offsets")
 XYZ_SLICE = slice(3, 6)
 #: Output stride of the encoder; input height and width must be multiples of it.
 STRIDE = 32
-#: Width of the input block (the stride-1 skip).
+#: Width of the input block (the stride-1 skip) with a torchvision encoder (x M with a slim one).
 INPUT_BLOCK_WIDTH = 32
 #: Initial bias (decimetres) of the radial channels when ``radial_activation == "relu"``.
 RELU_RADIAL_BIAS_DM = 1.0
@@ -84,9 +92,19 @@ class PretrainedWeightsError(DltposeError, ValueError):
 
 def _skip_channels(backbone: str) -> tuple[int, int, int, int, int]:
     """Output channels of (stem, layer1, layer2, layer3, layer4) for a backbone name."""
+    if backbone in SLIM_BACKBONES:
+        spec = slim_spec(backbone)
+        return (spec.stem_width, *spec.stage_widths)
     if backbone in ("resnet18", "resnet34"):
         return 64, 64, 128, 256, 512
     return 64, 256, 512, 1024, 2048
+
+
+def _input_block_width(backbone: str) -> int:
+    """Channels of the input block (the stride-1 skip): ``INPUT_BLOCK_WIDTH``, x M for a slim encoder."""
+    if backbone in SLIM_BACKBONES:
+        return int(round(INPUT_BLOCK_WIDTH * slim_spec(backbone).width))
+    return INPUT_BLOCK_WIDTH
 
 
 def _conv_bn_relu(cin: int, cout: int) -> nn.Sequential:
@@ -109,8 +127,48 @@ class UpBlock(nn.Module):
         return self.conv(torch.cat([x, skip], dim=1))
 
 
+class SlimResNet(nn.Module):
+    """A narrow BasicBlock ResNet encoder (:mod:`dltpose.learn.backbones`' ``resnetD-wM``) with
+    torchvision's module names and strides: ``conv1`` (7x7, stride 2, ``in_channels`` -> stem width),
+    ``bn1``, ``relu``, ``maxpool`` (3x3, stride 2), ``layer1`` ... ``layer4`` (``blocks[i]``
+    BasicBlocks of ``widths[i]`` channels, strides 1, 2, 2, 2; the first block of a stage gets
+    torchvision's downsample, 1x1 conv + BN, where the width or the stride changes). Randomly
+    initialised as torchvision initialises a ResNet (Kaiming normal, fan-out, for the convolutions;
+    BN weight 1, bias 0). No pooling or fc layers."""
+
+    def __init__(self, in_channels: int, stem: int, widths: tuple[int, int, int, int],
+                 blocks: tuple[int, int, int, int]):
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_channels, stem, kernel_size=7, stride=2, padding=3, bias=False)
+        self.bn1 = nn.BatchNorm2d(stem)
+        self.relu = nn.ReLU(inplace=True)
+        self.maxpool = nn.MaxPool2d(kernel_size=3, stride=2, padding=1)
+        c_in = stem
+        for i, (c, n) in enumerate(zip(widths, blocks)):
+            stride = 1 if i == 0 else 2
+            layers = []
+            for k in range(n):
+                s = stride if k == 0 else 1
+                down = None
+                if s != 1 or c_in != c:
+                    down = nn.Sequential(nn.Conv2d(c_in, c, kernel_size=1, stride=s, bias=False), nn.BatchNorm2d(c))
+                layers.append(BasicBlock(c_in, c, stride=s, downsample=down))
+                c_in = c
+            setattr(self, f"layer{i + 1}", nn.Sequential(*layers))
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_out", nonlinearity="relu")
+            elif isinstance(m, nn.BatchNorm2d):
+                nn.init.ones_(m.weight)
+                nn.init.zeros_(m.bias)
+
+
 def _make_encoder(backbone: str, in_channels: int) -> nn.Module:
-    """A randomly initialised torchvision ResNet without avgpool/fc, conv1 taking ``in_channels``."""
+    """A randomly initialised ResNet without avgpool/fc, conv1 taking ``in_channels``: torchvision's
+    for its names, a :class:`SlimResNet` for the slim ones."""
+    if backbone in SLIM_BACKBONES:
+        spec = slim_spec(backbone)
+        return SlimResNet(in_channels, spec.stem_width, spec.stage_widths, spec.blocks)
     resnet = getattr(torchvision.models, backbone)(weights=None)
     resnet.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
     nn.init.kaiming_normal_(resnet.conv1.weight, mode="fan_out", nonlinearity="relu")
@@ -123,12 +181,13 @@ class RadialNet(nn.Module):
 
     Args:
         n_keypoints: N_k, the number of radial channels per object.
-        backbone: one of ``BACKBONES``.
+        backbone: one of ``BACKBONES`` (:mod:`dltpose.learn.backbones`).
         n_objects: number of objects sharing the network (the head has one (N_k + 3)-channel group
             per object; ``forward`` then needs ``obj_index``).
         in_channels: input channels (4 for RGB-D).
         pretrained: optional path of a torchvision ResNet ``state_dict`` (``.pth``) for the
             encoder; conv1 is adapted to ``in_channels`` (see ``load_pretrained_backbone``).
+            Torchvision backbones only (a slim one raises ``PretrainedWeightsError``).
         decoder_width: ``None`` for the encoder's skip widths, or ``w`` for (8w, 4w, 2w, w, w).
         radial_activation: ``"softplus"`` (default) or ``"relu"`` (bias initialised to +1 dm).
     """
@@ -138,8 +197,12 @@ class RadialNet(nn.Module):
                  decoder_width: int | None = None, radial_activation: str = "softplus",
                  head: str = "radial", diameters_mm: list[float] | None = None):
         super().__init__()
-        if backbone not in BACKBONES:
-            raise ValueError(f"unknown backbone {backbone!r}; choose one of {', '.join(BACKBONES)}")
+        check_backbone(backbone)
+        if pretrained is not None:
+            try:
+                pretrained_check(backbone)
+            except ValueError as exc:
+                raise PretrainedWeightsError(f"{pretrained}: {exc}") from None
         for name, value in (("n_keypoints", n_keypoints), ("n_objects", n_objects),
                             ("in_channels", in_channels)):
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
@@ -170,16 +233,17 @@ class RadialNet(nn.Module):
         self.radial_activation = radial_activation
 
         c_stem, c1, c2, c3, c4 = _skip_channels(backbone)
+        c_in = _input_block_width(backbone)
         if decoder_width is None:
-            widths = (c3, c2, c1, 64, INPUT_BLOCK_WIDTH)
+            widths = (c3, c2, c1, c_stem, c_in)
         else:
             w = decoder_width
             widths = (8 * w, 4 * w, 2 * w, w, w)
         self.decoder_widths = widths
 
         self.encoder = _make_encoder(backbone, in_channels)
-        self.input_block = _conv_bn_relu(in_channels, INPUT_BLOCK_WIDTH)
-        skips = (c3, c2, c1, c_stem, INPUT_BLOCK_WIDTH)
+        self.input_block = _conv_bn_relu(in_channels, c_in)
+        skips = (c3, c2, c1, c_stem, c_in)
         blocks, c_prev = [], c4
         for c_skip, c_out in zip(skips, widths):
             blocks.append(UpBlock(c_prev, c_skip, c_out))
@@ -277,6 +341,10 @@ def load_pretrained_backbone(model: RadialNet, path: str | Path) -> None:
     missing, unreadable or its keys or shapes do not fit.
     """
     path = Path(path)
+    try:
+        pretrained_check(model.backbone)
+    except ValueError as exc:
+        raise PretrainedWeightsError(f"{path}: {exc}") from None
     if not path.is_file():
         raise PretrainedWeightsError(f"{path}: pretrained-weights file not found")
     try:
