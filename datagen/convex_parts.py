@@ -40,10 +40,22 @@ its float64 vertices and int64 faces. Entries for the built-in IC-BIN models shi
 serve every copy of those models, e.g. the generator's output ``models/``), so a fresh machine
 does not spend the cup's ~30 s of CoACD.
 
+Shipped entries
+---------------
+An entry may also be shipped under the key of another file of the same surface
+(:func:`ship_parts_as`): the built-in IC-BIN rungs' cups (``icbin-nocs``, ``icbin-printed``) are
+the plain cup made finer, so physics collides them as the plain cup's parts, stored under their
+keys, and no CoACD run is needed for them either. :func:`ship_builtin` refreshes the folder for
+the built-in models (run it after ``python -m dltpose.builtin_models`` has rewritten them)::
+
+    python -m datagen.convex_parts --ship-builtin              # into assets/convex_parts/
+    python -m datagen.convex_parts --ship-builtin --into DIR   # into another folder
+
 ``coacd`` is imported on first use (it loads its own OpenMP runtime).
 """
 from __future__ import annotations
 
+import argparse
 import ctypes
 import glob
 import hashlib
@@ -54,11 +66,14 @@ from collections import OrderedDict
 from dataclasses import asdict, dataclass
 from functools import lru_cache
 from pathlib import Path
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from dltpose.assets import ASSETS_DIR
 from dltpose.bop.fileio import write_bytes_atomic
+from dltpose.cli import run_cli
+from dltpose.errors import DltposeError
 
 CONVEX_VOLUME_RATIO = 0.9      # mesh volume / hull volume above this: keep the single hull
 CACHE_ENV = "DLTPOSE_CACHE_DIR"
@@ -325,3 +340,89 @@ def clear_memory_cache() -> None:
     """Forget the in-memory decompositions (the disk cache stays)."""
     _file_parts.cache_clear()
     _MESH_PARTS.clear()
+
+
+# ---------------------------------------------------------------------------------------------
+# Shipped entries: assets/convex_parts/
+
+def file_key(path: str | Path, params: DecompositionParams = DEFAULT_PARAMS) -> str:
+    """The cache key of a model file: that of its bytes' digest and ``params``."""
+    return cache_key(hashlib.sha256(Path(path).read_bytes()).hexdigest(), params)
+
+
+def ship_parts_as(source: str | Path, target: str | Path, shipped_dir: str | Path = SHIPPED_DIR,
+                  params: DecompositionParams = DEFAULT_PARAMS) -> Path:
+    """Store the convex parts of the model file ``source`` (:func:`file_parts`: from the caches,
+    else CoACD) in ``shipped_dir`` under the key of the model file ``target``, so that
+    :func:`file_parts` of ``target`` reads them there. Meant for files of the same surface (a
+    finer mesh, other colours): the parts are the source's, whatever the target's shape. Raises
+    :class:`ConvexPartsError` if either model keeps its own hull (no entry is ever read for it).
+    Returns the entry's path (the same bytes for the same parts: ``np.savez`` stamps no time)."""
+    from dltpose.bop import load_model
+    for p in (source, target):
+        m = load_model(p)
+        if not needs_decomposition(m.vertices, m.faces):
+            raise ConvexPartsError(f"{p}: nearly convex, physics collides it as its own hull: "
+                                   "there are no convex parts to ship")
+    parts = file_parts(source, params)
+    key = file_key(target, params)
+    path = Path(shipped_dir) / f"{key}.npz"
+    _write_entry(path, key, parts)
+    return path
+
+
+def ship_builtin(shipped_dir: str | Path = SHIPPED_DIR, models_dirs: Mapping[str, Path] | None = None,
+                 params: DecompositionParams = DEFAULT_PARAMS) -> list[Path]:
+    """Refresh ``shipped_dir`` for the built-in IC-BIN models: every plain model that is
+    decomposed (the cup) ships its parts under its own key and under the key of the same object
+    in every other rung (``models_dirs``: rung -> models folder, default
+    :data:`dltpose.datasets.builtin_models.RUNG_MODELS_DIRS`; the plain rung's folder is the
+    source). An entry of ``shipped_dir`` under no current model's key (a model regenerated since
+    it was shipped) is removed. Returns the entries' paths, sorted."""
+    from dltpose.bop import load_model
+    from dltpose.bop.layout import model_ids, model_path
+    from dltpose.datasets.builtin_models import RUNG_MODELS_DIRS
+    dirs = dict(RUNG_MODELS_DIRS if models_dirs is None else models_dirs)
+    plain = Path(dirs["plain"])
+    shipped_dir = Path(shipped_dir)
+    shipped_dir.mkdir(parents=True, exist_ok=True)
+    written = set()
+    for obj_id in model_ids(plain):
+        source = model_path(plain, obj_id)
+        m = load_model(source)
+        if not needs_decomposition(m.vertices, m.faces):
+            continue
+        for d in dirs.values():
+            if model_path(d, obj_id).is_file():
+                written.add(ship_parts_as(source, model_path(d, obj_id), shipped_dir, params))
+    for old in shipped_dir.glob("*.npz"):
+        if old not in written:
+            old.unlink()
+    return sorted(written)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m datagen.convex_parts",
+        description="The convex-parts entries shipped in assets/convex_parts/ (physics' collision "
+                    "shapes of concave models, read when the cache has none).")
+    ap.add_argument("--ship-builtin", action="store_true",
+                    help="refresh them for the built-in IC-BIN models: the plain cup's parts under its own key "
+                         "and under the rung cups' keys (icbin-nocs, icbin-printed); entries of no current model "
+                         "are removed. Run it after python -m dltpose.builtin_models")
+    ap.add_argument("--into", type=Path, default=SHIPPED_DIR, metavar="DIR",
+                    help="the folder of shipped entries (default: assets/convex_parts)")
+    args = ap.parse_args(argv)
+    if not args.ship_builtin:
+        ap.error("nothing to do: add --ship-builtin")
+    try:
+        paths = ship_builtin(args.into)
+    except ConvexPartsError as e:
+        raise DltposeError(str(e)) from e
+    for p in paths:
+        print(f"shipped {p}")
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main)

@@ -31,7 +31,8 @@ LAYERS = [
 ]
 
 COMMANDS = [
-    "datagen.render", "datagen.regt", "datagen.preview", "datagen.annotate", "dltpose.datasets.models_eval",
+    "datagen.render", "datagen.regt", "datagen.preview", "datagen.annotate", "datagen.convex_parts",
+    "dltpose.datasets.models_eval",
     "pipelines.train_from_synthetic", "pipelines.evaluate_bop", "pipelines.report", "pipelines.demo",
     "dltpose.train", "dltpose.infer", "dltpose.eval", "dltpose.detector.train", "dltpose.models_info",
     "dltpose.keypoints", "dltpose.dataset_info", "dltpose.builtin_models", "dltpose.analysis",

@@ -286,6 +286,68 @@ def test_the_built_in_cup_ships_its_parts(tmp_path, monkeypatch):
     convex_parts.clear_memory_cache()
 
 
+@pytest.mark.parametrize("rung", ["nocs", "printed"])
+def test_rung_cups_ship_the_plain_cups_convex_parts(tmp_path, monkeypatch, rung):
+    """The built-in rungs' cups (the plain cup made finer) collide as the plain cup's parts, read
+    from assets/convex_parts/ under their own keys: no CoACD run, nothing written to the cache."""
+    from dltpose.datasets.builtin_models import ICBIN_MODELS_DIR, RUNG_MODELS_DIRS
+    monkeypatch.setenv("DLTPOSE_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(convex_parts, "decompose", lambda *a, **k: pytest.fail("ran CoACD"))
+    convex_parts.clear_memory_cache()
+    try:
+        plain = file_parts(ICBIN_MODELS_DIR / "obj_000001.ply")
+        parts = file_parts(RUNG_MODELS_DIRS[rung] / "obj_000001.ply")
+        assert len(parts) == len(plain) and all(np.array_equal(a, b) for a, b in zip(parts, plain))
+        assert not (tmp_path / "cache").exists()
+    finally:
+        convex_parts.clear_memory_cache()
+
+
+def test_ship_builtin_writes_the_committed_entries_and_removes_stale_ones(tmp_path, monkeypatch):
+    """``python -m datagen.convex_parts --ship-builtin`` writes exactly the committed
+    assets/convex_parts/ (the plain cup's parts under its key and the rung cups'), removes an entry
+    of no current model, and after a rung's cup is regenerated ships under its new key and removes
+    the old one; the other entries keep their bytes."""
+    import shutil
+
+    from dltpose.bop.layout import model_path
+    from dltpose.datasets.builtin_models import ICBIN_MODELS_DIR, RUNG_MODELS_DIRS
+    monkeypatch.setenv("DLTPOSE_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(convex_parts, "decompose", lambda *a, **k: pytest.fail("ran CoACD"))
+    convex_parts.clear_memory_cache()
+    committed = {p.name: p.read_bytes() for p in convex_parts.SHIPPED_DIR.glob("*.npz")}
+    assert len(committed) == 3
+    shipped = tmp_path / "shipped"
+    plain = file_parts(model_path(ICBIN_MODELS_DIR, 1))
+    convex_parts._write_entry(shipped / f"{'0' * 64}.npz", "0" * 64, plain)          # stale: no model's key
+    assert convex_parts.main(["--ship-builtin", "--into", str(shipped)]) == 0
+    assert {p.name: p.read_bytes() for p in shipped.glob("*.npz")} == committed
+    # A rung's cup regenerated (other bytes, the same surface): its new key replaces its old one.
+    rungs = dict(RUNG_MODELS_DIRS, nocs=tmp_path / "nocs" / "models")
+    shutil.copytree(RUNG_MODELS_DIRS["nocs"], rungs["nocs"])
+    cup = rungs["nocs"] / "obj_000001.ply"
+    write_ply(cup, load_model(cup), comments=["regenerated"])
+    old_key, new_key = convex_parts.file_key(model_path(RUNG_MODELS_DIRS["nocs"], 1)), convex_parts.file_key(cup)
+    assert old_key != new_key and f"{old_key}.npz" in committed
+    paths = convex_parts.ship_builtin(shipped, rungs)
+    after = {p.name: p.read_bytes() for p in shipped.glob("*.npz")}
+    assert sorted(p.name for p in paths) == sorted(after)
+    assert f"{old_key}.npz" not in after and f"{new_key}.npz" in after
+    assert {k: v for k, v in after.items() if k != f"{new_key}.npz"} == \
+        {k: v for k, v in committed.items() if k != f"{old_key}.npz"}
+    monkeypatch.setattr(convex_parts, "SHIPPED_DIR", shipped)
+    convex_parts.clear_memory_cache()
+    parts = file_parts(cup)
+    assert len(parts) == len(plain) and all(np.array_equal(a, b) for a, b in zip(parts, plain))
+    assert not (tmp_path / "cache").exists()
+    # A model that keeps its own hull has no parts to ship; the command needs its flag.
+    with pytest.raises(convex_parts.ConvexPartsError, match="nearly convex"):
+        convex_parts.ship_parts_as(model_path(ICBIN_MODELS_DIR, 2), model_path(ICBIN_MODELS_DIR, 2), shipped)
+    with pytest.raises(SystemExit):
+        convex_parts.main([])
+    convex_parts.clear_memory_cache()
+
+
 def test_cache_folder_follows_xdg_and_home(monkeypatch, tmp_path):
     monkeypatch.delenv("DLTPOSE_CACHE_DIR", raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))

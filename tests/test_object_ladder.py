@@ -150,21 +150,6 @@ def test_print_is_a_seeded_solid_field():
     assert np.array_equal(m.colors, bm.print_colors(m.vertices, 1, info))
 
 
-@pytest.mark.parametrize("rung", COLOURED)
-def test_rung_cups_ship_the_plain_cups_convex_parts(tmp_path, monkeypatch, rung):
-    from datagen import convex_parts
-    monkeypatch.setenv("DLTPOSE_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setattr(convex_parts, "decompose", lambda *a, **k: pytest.fail("ran CoACD"))
-    convex_parts.clear_memory_cache()
-    try:
-        plain = convex_parts.file_parts(layout.model_path(ICBIN_MODELS_DIR, 1))
-        parts = convex_parts.file_parts(layout.model_path(RUNG_MODELS_DIRS[rung], 1))
-        assert len(parts) == len(plain) and all(np.array_equal(a, b) for a, b in zip(parts, plain))
-        assert not (tmp_path / "cache").exists()
-    finally:
-        convex_parts.clear_memory_cache()
-
-
 def test_presets_of_the_rungs():
     icbin = load_preset("icbin")
     for name, rung, sym in (("icbin-plain", "plain", (1,)), ("icbin-nocs", "nocs", ()),
@@ -222,7 +207,7 @@ def test_command_rungs_and_out(tmp_path, capsys):
     assert (tmp_path / "p" / "models" / "obj_000002.ply").read_bytes() == \
         (RUNG_MODELS_DIRS["printed"] / "obj_000002.ply").read_bytes()
     assert (tmp_path / "p" / "models_eval" / "obj_000001.ply").is_file()
-    assert sorted(p.name for p in (presets.ASSETS_DIR / "convex_parts").iterdir()) == before   # --out: no entry
+    assert sorted(p.name for p in (presets.ASSETS_DIR / "convex_parts").iterdir()) == before   # models only (datagen ships the parts)
     with pytest.raises(SystemExit):
         bm.main(["--rung", "all", "--out", str(tmp_path / "x")])
     assert "--out takes one rung" in capsys.readouterr().err

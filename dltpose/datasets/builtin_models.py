@@ -37,13 +37,15 @@ its profile's straight segments (:func:`make_refined_cup`), the carton by splitt
 edges at their midpoints (:func:`refine_edges`); every plain vertex is kept and every new one
 lies on a plain triangle. Their normals are the area-weighted vertex normals of the finer mesh
 (as the plain models' are of theirs). Their models_info lists no symmetries
-(their colours leave none), their ``models_eval/`` are the plain model's evaluation models (the
-same surface, so scores compare across rungs) with their own models_info, and the plain cup's
-convex parts (``assets/convex_parts/``) are shipped under the rung cups' keys, so physics
-collides the same shapes and no CoACD run is needed.
+(their colours leave none), and their ``models_eval/`` are the plain model's evaluation models (the
+same surface, so scores compare across rungs) with their own models_info.
 
 The output is deterministic: the committed files under ``assets/icbin*/`` are exactly what this
-module writes (a test regenerates and compares them byte for byte).
+module writes (a test regenerates and compares them byte for byte). This module writes models
+only. The data generator's physics collides the rung cups as the plain cup's convex parts,
+shipped under the rung cups' keys in ``assets/convex_parts/`` by the generator's own command: after
+regenerating the models here, refresh them with ``python -m datagen.convex_parts --ship-builtin``
+(:mod:`datagen.convex_parts`; the keys are the files' content digests).
 """
 from __future__ import annotations
 
@@ -433,40 +435,12 @@ def write_rung_models_eval(models_dir: Path, plain_eval_dir: Path) -> Path:
     return ev
 
 
-def _cup_parts_key(models_dir: Path) -> str | None:
-    """The convex-parts cache key of ``models_dir``'s cup file (None when there is none)."""
-    import hashlib
-
-    from datagen import convex_parts
-    path = model_path(models_dir, 1)
-    if not path.is_file():
-        return None
-    return convex_parts.cache_key(hashlib.sha256(path.read_bytes()).hexdigest(), convex_parts.DEFAULT_PARAMS)
-
-
-def ship_rung_convex_parts(models_dir: Path, shipped_dir: Path | None = None, replaces: str | None = None) -> Path:
-    """Store the plain cup's convex parts under the key of ``models_dir``'s cup (the same surface:
-    physics collides the same shape and needs no CoACD run), removing the entry of key
-    ``replaces`` (the cup that file held before) if it is another; returns the entry's path."""
-    import io
-
-    from datagen import convex_parts
-    from dltpose.bop.fileio import write_bytes_atomic
-    parts = convex_parts.file_parts(model_path(ICBIN_MODELS_DIR, 1))
-    key = _cup_parts_key(models_dir)
-    shipped = Path(shipped_dir or convex_parts.SHIPPED_DIR)
-    path = shipped / f"{key}.npz"
-    if replaces and replaces != key:
-        (shipped / f"{replaces}.npz").unlink(missing_ok=True)
-    buf = io.BytesIO()                                        # convex_parts' entry layout
-    np.savez(buf, key=np.array(key), vertices=np.concatenate(parts).astype(np.float64),
-             counts=np.array([len(p) for p in parts], dtype=np.int64))
-    write_bytes_atomic(path, buf.getvalue())
-    return path
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m dltpose.builtin_models", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m dltpose.builtin_models", description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog="Models only: after regenerating them, refresh the convex parts shipped for\n"
+                                        "the rung cups (assets/convex_parts/) with\n"
+                                        "  python -m datagen.convex_parts --ship-builtin")
     ap.add_argument("--rung", choices=RUNGS + ("all",),
                     help="which rung: plain, nocs (colour-coded), printed, or all (default: all; plain with --out)")
     ap.add_argument("--out", type=Path, help="output folder of one rung's models (default: assets/icbin*/models; "
@@ -478,7 +452,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     from dltpose.datasets.models_eval import ensure_models_eval, models_eval_dir
     plain_eval = models_eval_dir(ICBIN_MODELS_DIR.parent)
     for r in (RUNGS if rung == "all" else (rung,)):
-        old_key = _cup_parts_key(RUNG_MODELS_DIRS[r]) if args.out is None and r != "plain" else None
         out = write_icbin_models(args.out or RUNG_MODELS_DIRS[r], r)
         ev = models_eval_dir(out.parent)
         if r == "plain":
@@ -489,9 +462,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 plain_eval = ev
         else:
             write_rung_models_eval(out, plain_eval)
-            if args.out is None:
-                ship_rung_convex_parts(out, replaces=old_key)
         print(f"wrote the {r} rung of the built-in IC-BIN models to {out} and their evaluation models to {ev}")
+    if args.out is None:
+        print("to refresh the convex parts shipped for them (assets/convex_parts/): "
+              "python -m datagen.convex_parts --ship-builtin")
     return 0
 
 
