@@ -136,6 +136,8 @@ SCHEMA: dict[str, Any] = {
         "min_visib": _float(0.1, 0.0),
         "mix_images": _int(8, 1, "a batch mixes the instances of this many images"),
         "augment": _bool(True),
+        "curve_every": _int(None, 1, "a learning-curve point every this many training samples (dltpose.train "
+                            "--curve-every; null: none)", null=True),
         "pretrained": _str(None, help="local torchvision ResNet state_dict (.pth)", null=True),
         "pseudo_symmetries": _str("none", help="none, auto, or a JSON file"),
         "radial_twins": _bool(False, "L_R takes the minimum over the pseudo-symmetries too (needs pseudo_symmetries)"),

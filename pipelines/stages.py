@@ -200,6 +200,7 @@ def _train_plan(ctx: Context) -> Plan:
     if c["radial_twins"]:
         args.append("--radial-twins")
     _optional(args, "--pretrained", c["pretrained"])
+    _optional(args, "--curve-every", c["curve_every"])
     if not c["augment"]:
         args.append("--no-augment")
     args += ["--out", "."]
