@@ -146,3 +146,24 @@ def test_validation_curves_of_two_runs_in_one_picture(curve_run, tmp_path):
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     r = run_module("dltpose.analysis.curve", str(curve_run), "--labels", "a,b", "--out", str(out))
     assert r.returncode == 2 and "--labels names 2 runs, 1 given" in r.stderr
+
+
+def test_the_colour_coded_rung_learns_well_below_the_mean_radius(render_split, tmp_path):
+    """The ladder's sanity rung (each vertex coloured by its NOCS coordinate): any working
+    training loop (real data path, augmentation included) must beat each crop's mean radius on
+    held-out scenes within a few thousand samples. 4 scenes x 6 frames at 160 x 120, the last
+    scene validates; about 4,000 samples of a slim network."""
+    data = render_split(("train_pbr", 4), dataset="icbin-nocs", scenes=4, frames=6)
+    r = run_module("dltpose.train", "--data", str(data), "--dataset", "icbin-nocs", "--per-dataset",
+                   "--backbone", "resnet10-w0.25", "--decoder-width", "8", "--crop-size", "32", "--batch-size", "16",
+                   "--epochs", "16", "--max-steps", "17", "--val-fraction", "0.25", "--curve-every", "2000",
+                   "--out", str(tmp_path / "run"), "--device", "cpu")
+    assert r.returncode == 0, r.stderr[-3000:]
+    doc = json.loads(runs.curve_path(runs.model_dir(tmp_path / "run", "all")).read_text())
+    assert doc["points"][-1]["samples"] >= 4000
+    base = doc["baselines"]["mean-radius"]
+    first, last = doc["points"][0]["validation"], doc["points"][-1]["validation"]
+    for o in ("1", "2"):
+        assert first[o]["radial_mae_mm"] > base[o]["radial_mae_mm"]          # untrained: worse than the baseline
+        assert last[o]["radial_mae_mm"] < 0.7 * base[o]["radial_mae_mm"], (o, last[o], base[o])
+        assert last[o]["surface_mm_p50"] < 0.7 * base[o]["surface_mm_p50"], (o, last[o], base[o])
