@@ -180,7 +180,7 @@ def plot_scored_curve(doc: dict) -> bytes:
     (dashed, dotted)."""
     plt = _pyplot()
     figs = FIGURES if doc["icp"] else FIGURES[:3]
-    fig, axes = plt.subplots(1, len(figs), figsize=(4.2 * len(figs), 3.6))
+    fig, axes = plt.subplots(1, len(figs), figsize=(4.2 * len(figs), 3.8), layout="constrained")
     xs = [p["samples"] / 1000.0 for p in doc["points"]]
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, (key, title) in zip(np.atleast_1d(axes), figs):
@@ -198,18 +198,18 @@ def plot_scored_curve(doc: dict) -> bytes:
         _minutes_axis(ax, [p["samples"] for p in doc["points"]], [p["minutes"] for p in doc["points"]])
         ax.grid(alpha=0.3)
     np.atleast_1d(axes)[0].legend(fontsize=7)
-    fig.suptitle(f"{doc['run']} on {doc['dataset']}/{doc['split']} ({doc['images']} images)", fontsize=9, y=1.1)
+    fig.suptitle(f"{doc['run']} on {doc['dataset']}/{doc['split']} ({doc['images']} images)", fontsize=9)
     return _png(fig)
 
 
 def plot_validation_curves(docs: Sequence[dict], labels: Sequence[str]) -> bytes:
     """The training-time validation figures of several runs' curves (one curve document each):
     radial MAE and surface error p50 per object, against samples (top row) and training minutes
-    (bottom row), each run in its colour, each object in its line style, the mean-radius
-    baselines dotted."""
+    (bottom row), each run in its colour, each object in its line style, the first run's
+    mean-radius baselines in grey with the object's line style."""
     plt = _pyplot()
     obj_ids = sorted({o for d in docs for o in d["baselines"]["mean-radius"]}, key=int)
-    fig, axes = plt.subplots(2, 2, figsize=(10, 7), squeeze=False)
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7.5), squeeze=False, layout="constrained")
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     styles = ["-", "--", "-.", (0, (3, 1, 1, 1))]
     for col, (key, title) in enumerate(FIGURES[:2]):
@@ -225,8 +225,8 @@ def plot_validation_curves(docs: Sequence[dict], labels: Sequence[str]) -> bytes
             for k, o in enumerate(obj_ids):
                 v = docs[0]["baselines"]["mean-radius"].get(o, {}).get(key)
                 if v is not None:
-                    ax.axhline(v, color="grey", linestyle=":", linewidth=1,
-                               label=f"obj {o} mean radius ({labels[0]})" if row == 0 and col == 0 else None)
+                    ax.axhline(v, color="grey", linestyle=styles[k % len(styles)], linewidth=0.8,
+                               label=f"obj {o} each crop's mean radius ({labels[0]})" if row == 0 and col == 0 else None)
             ax.set_xlabel("training samples (thousands)" if xkey == "samples" else "training minutes")
             ax.set_title(f"validation {title}")
             ax.grid(alpha=0.3)
