@@ -10,8 +10,21 @@ from dltpose.geometry.canonical_pose import target_pose
 from dltpose.infer.estimate import InstancePose
 
 
-GT_COLOUR = (0, 220, 0)          # RGB: the true pose's outline
-EST_COLOUR = (255, 0, 255)       # RGB: the estimate's outline
+# The overlays' colours, the one owner: role -> (the colour's name, RGB 0-255). The drawing, its
+# in-picture legend and the report's caption (pipelines.report) all read them from here.
+OVERLAY_COLOURS: dict[str, tuple[str, tuple[int, int, int]]] = {
+    "estimate": ("magenta", (255, 0, 255)),
+    "truth": ("green", (0, 220, 0)),
+}
+OVERLAY_LABELS = {"estimate": "estimate", "truth": "ground truth"}   # role -> what the legend and caption call it
+GT_COLOUR = OVERLAY_COLOURS["truth"][1]          # RGB: the true pose's outline
+EST_COLOUR = OVERLAY_COLOURS["estimate"][1]      # RGB: the estimate's outline
+
+
+def overlay_key() -> str:
+    """The overlays' colour key in words, from :data:`OVERLAY_COLOURS`: ``magenta: estimate,
+    green: ground truth``."""
+    return ", ".join(f"{OVERLAY_COLOURS[r][0]}: {OVERLAY_LABELS[r]}" for r in ("estimate", "truth"))
 
 
 def draw_overlay(rgb: np.ndarray, K: np.ndarray, outlines: list[tuple], legend: bool = True) -> np.ndarray:
@@ -20,7 +33,8 @@ def draw_overlay(rgb: np.ndarray, K: np.ndarray, outlines: list[tuple], legend: 
     colour, label), ``renderer`` a :class:`dltpose.eval.depth_render.DepthRenderer` of the model
     (mm, model frame), the pose model -> camera with intrinsics K (3, 3) px. Each outline is 2 px
     wide (the silhouette's boundary, as BOP's visualisation draws them) with its label beside its
-    top-left; ``legend`` adds the key (true pose, estimate) in the top-left corner."""
+    top-left; ``legend`` adds the key (ground truth, estimate; colours from :data:`OVERLAY_COLOURS`) in
+    the top-left corner."""
     import cv2
 
     img = np.ascontiguousarray(rgb.copy())
@@ -37,9 +51,10 @@ def draw_overlay(rgb: np.ndarray, K: np.ndarray, outlines: list[tuple], legend: 
             cv2.putText(img, str(label), org, cv2.FONT_HERSHEY_SIMPLEX, 0.4, tuple(int(c) for c in colour), 1,
                         cv2.LINE_AA)
     if legend:
-        for k, (text, colour) in enumerate((("true pose", GT_COLOUR), ("estimate", EST_COLOUR))):
+        for k, role in enumerate(("truth", "estimate")):
+            text, colour = OVERLAY_LABELS[role], OVERLAY_COLOURS[role][1]
             y = 16 + 18 * k
-            cv2.rectangle(img, (4, y - 12), (110, y + 5), (0, 0, 0), -1)
+            cv2.rectangle(img, (4, y - 12), (130, y + 5), (0, 0, 0), -1)
             cv2.line(img, (8, y - 4), (26, y - 4), colour, 2)
             cv2.putText(img, text, (32, y), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1, cv2.LINE_AA)
     return img

@@ -38,10 +38,14 @@ def fmt_seconds(s: float) -> str:
 
 @dataclass
 class Image:
-    """A PNG (bytes) with a file name (used by the Markdown twin) and a caption."""
+    """A PNG (bytes) with a file name (used by the Markdown twin and the HTML's links) and a
+    caption. ``full_size``: the HTML shows it at its own pixel size (one image pixel per CSS
+    pixel, scrolled sideways when wider than the page) and a click opens the full-size file
+    ``REPORT_FILES/NAME`` (camera frames such as the pose overlays, whose pixels matter)."""
     name: str
     png: bytes
     caption: str
+    full_size: bool = False
 
 
 @dataclass
@@ -89,6 +93,7 @@ th,td{border:1px solid #ccc;padding:.25em .6em;text-align:left}th{background:#f2
 .num{text-align:right}caption{caption-side:top;text-align:left;font-weight:bold;
 padding:.2em 0}
 figure{margin:1em 0}figure img{max-width:100%;border:1px solid #ddd}figcaption{font-size:.9em;color:#555}
+figure.full{overflow-x:auto}figure.full img{max-width:none;image-rendering:pixelated}
 pre{background:#f7f7f7;border:1px solid #ddd;padding:.6em;overflow-x:auto;font-size:.85em}
 .na{color:#a33;font-style:italic}details summary{cursor:pointer;font-weight:bold}
 """
@@ -99,8 +104,10 @@ def slug(text: str) -> str:
     return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
 
 
-def render_html(title: str, sections: Sequence[Section]) -> str:
-    """The self-contained HTML page (inline CSS, images as data: URIs)."""
+def render_html(title: str, sections: Sequence[Section], files_dir: str = REPORT_FILES) -> str:
+    """The self-contained HTML page (inline CSS, images as data: URIs); a ``full_size`` image is
+    shown 1:1 and links to its file ``files_dir/NAME`` (written by the caller, as for the
+    Markdown twin)."""
     e = html.escape
     out = ["<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">',
            f"<title>{e(title)}</title>", f"<style>{_CSS}</style>", "</head>", "<body>", f"<h1>{e(title)}</h1>"]
@@ -124,8 +131,12 @@ def render_html(title: str, sections: Sequence[Section]) -> str:
                 out.append("\n".join(rows))
             elif isinstance(b, Image):
                 data = base64.b64encode(b.png).decode("ascii")
-                out.append(f'<figure><img alt="{e(b.caption)}" src="data:image/png;base64,{data}">'
-                           f"<figcaption>{e(b.caption)}</figcaption></figure>")
+                img = f'<img alt="{e(b.caption)}" src="data:image/png;base64,{data}">'
+                if b.full_size:
+                    out.append(f'<figure class="full"><a href="{e(files_dir)}/{e(b.name)}">{img}</a>'
+                               f"<figcaption>{e(b.caption)} (full size: click the image)</figcaption></figure>")
+                else:
+                    out.append(f"<figure>{img}<figcaption>{e(b.caption)}</figcaption></figure>")
             elif b[0] == "code":
                 out.append(f"<pre><code>{e(b[1])}</code></pre>")
             elif b[0] == "details":

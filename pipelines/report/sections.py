@@ -250,8 +250,11 @@ def _section_overlays(run: R.Run) -> Section:
     files = R.overlay_files(run)
     if not files:
         return s.add(not_available(f"no overlays/*.png in {run.run_dir}"))
-    s.add(f"{min(len(files), MAX_OVERLAYS)} of {len(files)} image(s); blue: estimate, red: ground truth.")
-    return s.add(*[Image(f"overlay_{f.name}", f.read_bytes(), f"overlay {f.stem}") for f in _pick(files, MAX_OVERLAYS)])
+    from dltpose.infer.outputs import overlay_key        # the overlays' colours, where they are drawn
+
+    s.add(f"{min(len(files), MAX_OVERLAYS)} of {len(files)} image(s) at full resolution; {overlay_key()}.")
+    return s.add(*[Image(f"overlay_{f.name}", f.read_bytes(), f"overlay {f.stem}", full_size=True)
+                   for f in _pick(files, MAX_OVERLAYS)])
 
 
 def _section_frames(run: R.Run, tmp: Path) -> Section:
