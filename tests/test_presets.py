@@ -56,12 +56,12 @@ def _custom_root(tmp_path, ycbv_models, name="mybin"):
 
 def test_custom_dataset_with_yaml_and_camera(tmp_path, ycbv_models, capsys):
     root = _custom_root(tmp_path, ycbv_models)
-    (root / "mybin" / "dataset.yaml").write_text("title: My bin\nsymmetric_obj_ids: [1]\n"
-                                                 "recipe: {scene: bin, instances: [10, 30]}\n")
+    (root / "mybin" / "dataset.yaml").write_text("title: My bin\nrecipe: {scene: bin, instances: [10, 30]}\n")
     bop.save_camera(root / "mybin" / "camera.json", bop.CameraIntrinsics.from_params(600, 601, 320, 240, 640, 480, 0.1))
     src = open_dataset("mybin", bop_path=root)
     p = src.preset
-    assert p.custom and p.title == "My bin" and p.obj_ids == [1, 2] and p.symmetric_obj_ids == (1,)
+    assert p.custom and p.title == "My bin" and p.obj_ids == [1, 2]
+    assert p.symmetric_obj_ids is None           # not stated (checked against models_info when it is)
     assert p.recipe.scene == "bin" and p.recipe.instances == (10, 30)
     assert p.recipe.frames_per_scene == 25                           # from generic.yaml
     assert (p.camera.fx, p.camera.fy, p.camera.depth_scale) == (600.0, 601.0, 0.1)

@@ -1,5 +1,7 @@
 """Loading a dataset's object models with the checks that catch the usual mistakes: a missing
-model for an object id, and a model in metres where BOP expects millimetres."""
+model for an object id, and a model in metres where BOP expects millimetres. A model whose PLY
+names a texture image (``comment TextureFile NAME``) that is not beside it loads as untextured,
+with one note line per model and process (the code reads geometry and vertex colours only)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,11 +11,13 @@ import numpy as np
 
 from dltpose.bop.layout import model_ids, model_path
 from dltpose.bop.ply import Mesh, read_ply
+from dltpose.cli import note
 from dltpose.errors import BopFormatError
 
 # No object of any pose dataset is smaller than 2 mm across, and a model exported in metres is
 # (for objects up to 2 m) below this, so the extent alone separates the two units.
 MIN_EXTENT_MM = 2.0
+_untextured_noted: set[Path] = set()
 
 
 def check_units_mm(mesh: Mesh, path: str | Path) -> None:
@@ -28,8 +32,16 @@ def check_units_mm(mesh: Mesh, path: str | Path) -> None:
 
 
 def load_model(path: str | Path, check_units: bool = True) -> Mesh:
-    """Read one BOP model (PLY, mm, object frame)."""
+    """Read one BOP model (PLY, mm, object frame). A texture image the PLY names but that is not
+    in its folder is dropped (``texture_file`` None) with one note line."""
     mesh = read_ply(path)
+    if mesh.texture_file and not (Path(path).parent / mesh.texture_file).is_file():
+        where = Path(path).resolve()
+        if where not in _untextured_noted:
+            _untextured_noted.add(where)
+            note(f"{path} names the texture {mesh.texture_file}, which is not in {Path(path).parent}: "
+                 f"using the model untextured")
+        mesh.texture_file = None
     if check_units:
         check_units_mm(mesh, path)
     if len(mesh.faces) == 0:

@@ -4,7 +4,10 @@
 
 Loads every model (checking that it is a mesh in millimetres), recomputes its diameter and
 bounding box and compares them with models_info.json, so it doubles as a check of a BOP root or
-of a custom dataset folder before rendering or training on it.
+of a custom dataset folder before rendering or training on it. Opening the dataset checks every
+symmetry models_info.json lists against its model (:mod:`dltpose.datasets.symmetry_check`); the
+``symmetries`` column shows them (how many discrete elements, which continuous axes) with the
+largest distance (mm) that one of them moves a model vertex from the model's surface.
 """
 from __future__ import annotations
 
@@ -18,7 +21,7 @@ import numpy as np
 from dltpose.bop.models import load_model
 from dltpose.cli import run_cli
 from dltpose.datasets import open_dataset
-from dltpose.datasets.models_info import compute_model_info
+from dltpose.datasets.models_info import compute_model_info, describe_symmetries
 from dltpose.datasets.presets import available_presets, load_preset
 
 # Recomputed diameters within this relative tolerance of models_info.json count as agreeing.
@@ -34,8 +37,11 @@ def describe(name: str, bop_path: str | None) -> dict:
         mesh = load_model(src.model_path(obj_id))
         info = src.models_info[obj_id]
         fresh = compute_model_info(mesh)
+        checks = src.symmetry_checks.get(obj_id) or []
         objects.append({
-            "obj_id": obj_id, "name": p.objects[obj_id], "symmetric": p.is_symmetric(obj_id),
+            "obj_id": obj_id, "name": p.objects[obj_id], "symmetric": info.is_symmetric,
+            "symmetries": describe_symmetries(info),
+            "symmetry_distance_mm": max((c.distance_mm for c in checks), default=None),
             "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces)),
             "models_info": info.to_json(), "diameter_recomputed_mm": fresh.diameter_mm,
             "diameter_agrees": bool(np.isclose(fresh.diameter_mm, info.diameter_mm, rtol=DIAMETER_RTOL)),
@@ -61,14 +67,17 @@ def print_table(d: dict) -> None:
           f"{' (duplicates allowed)' if r['duplicates'] else ''}, {r['distractors'][0]}-{r['distractors'][1]} "
           f"distractors, camera {r['camera_radius_m'][0]:g}-{r['camera_radius_m'][1]:g} m at "
           f"{r['camera_elevation_deg'][0]:g}-{r['camera_elevation_deg'][1]:g} deg, {r['frames_per_scene']} frames/scene")
-    print(f"  {'obj_id':>6} {'name':<22} {'sym':<4} {'diameter':>9} {'size_x':>8} {'size_y':>8} {'size_z':>8} "
-          f"{'verts':>7} {'faces':>7}  (mm)")
+    print(f"  {'obj_id':>6} {'name':<22} {'diameter':>9} {'size_x':>8} {'size_y':>8} {'size_z':>8} "
+          f"{'verts':>7} {'faces':>7}  symmetries (models_info; largest vertex-to-surface distance)  (mm)")
     for o in d["objects"]:
         mi = o["models_info"]
         flag = "" if o["diameter_agrees"] else f"  ! recomputed diameter {o['diameter_recomputed_mm']:.3f}"
-        print(f"  {o['obj_id']:>6} {o['name'][:22]:<22} {'yes' if o['symmetric'] else 'no':<4} "
+        sym = o["symmetries"]
+        if o["symmetry_distance_mm"] is not None:
+            sym += f" ({o['symmetry_distance_mm']:.2f} mm)"
+        print(f"  {o['obj_id']:>6} {o['name'][:22]:<22} "
               f"{mi['diameter']:>9.3f} {mi['size_x']:>8.2f} {mi['size_y']:>8.2f} {mi['size_z']:>8.2f} "
-              f"{o['vertices']:>7} {o['faces']:>7}{flag}")
+              f"{o['vertices']:>7} {o['faces']:>7}  {sym}{flag}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -49,7 +49,7 @@ class DatasetPreset:
     name: str
     title: str
     objects: dict[int, str]
-    symmetric_obj_ids: tuple[int, ...]
+    symmetric_obj_ids: tuple[int, ...] | None          # None: not stated (checked against models_info when stated)
     camera: CameraIntrinsics
     camera_file: str
     test_split: str
@@ -69,7 +69,9 @@ class DatasetPreset:
         return sorted(self.objects)
 
     def is_symmetric(self, obj_id: int) -> bool:
-        return int(obj_id) in self.symmetric_obj_ids
+        """Whether the preset names the object as symmetric (models_info's symmetries are what
+        the code uses; :func:`dltpose.datasets.open_dataset` checks the two agree)."""
+        return int(obj_id) in (self.symmetric_obj_ids or ())
 
 
 _TOP_KEYS = {"name", "title", "objects", "symmetric_obj_ids", "camera", "test", "models_dir", "models_eval_dir",
@@ -187,11 +189,11 @@ def parse_preset(d: dict, path: Path, custom: bool = False) -> DatasetPreset:
     if not isinstance(objs, dict) or not objs:
         raise ConfigError(path, "objects", "expected a non-empty mapping obj_id: name")
     objects = {as_int(k, path, f"objects.{k}", 0): str(v) for k, v in objs.items()}
-    sym = d.get("symmetric_obj_ids", [])
-    if not isinstance(sym, list):
+    sym = d.get("symmetric_obj_ids")
+    if sym is not None and not isinstance(sym, list):
         raise ConfigError(path, "symmetric_obj_ids", "expected a list of object ids")
-    sym_ids = tuple(sorted(as_int(s, path, "symmetric_obj_ids", 0) for s in sym))
-    unknown = [s for s in sym_ids if s not in objects]
+    sym_ids = None if sym is None else tuple(sorted(as_int(s, path, "symmetric_obj_ids", 0) for s in sym))
+    unknown = [s for s in sym_ids or () if s not in objects]
     if unknown:
         raise ConfigError(path, "symmetric_obj_ids", f"object {unknown[0]} is not among the dataset's objects")
     cam = d["camera"]
@@ -260,7 +262,7 @@ def custom_preset(name: str, dataset_dir: Path, obj_ids: list[int]) -> DatasetPr
     else:
         source = PRESETS_DIR / f"{GENERIC}.yaml"
     preset = parse_preset(base, source, custom=True)
-    missing = [i for i in preset.symmetric_obj_ids if i not in obj_ids]
+    missing = [i for i in preset.symmetric_obj_ids or () if i not in obj_ids]
     if missing:
         raise ConfigError(source, "symmetric_obj_ids", f"object {missing[0]} has no model in {dataset_dir / 'models'}")
     return preset

@@ -10,10 +10,16 @@ variable. A variant preset (one that ``extends`` another, e.g. the IC-BIN rungs 
 no BOP dataset: under a root it reads ``ROOT/NAME/models`` when that holds models (generated data
 carries a copy), else its built-in models, as without a root. Everything returned is in BOP
 units: models in mm, camera K in px.
+
+Opening checks the dataset: every object has a model and a models_info entry; every symmetry
+models_info lists maps the model onto itself (:func:`dltpose.datasets.symmetry_check.check_symmetries`,
+skipped with ``DLTPOSE_TRUST_SYMMETRIES=1``); and every object the preset's ``symmetric_obj_ids``
+names has symmetries in models_info (an object models_info calls symmetric that the preset does not
+name only gets a note: models_info is what training and evaluation use).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from dltpose.bop.camera import load_camera
@@ -22,7 +28,9 @@ from dltpose.bop.models_info import ModelInfo, load_models_info
 from dltpose.cli import note
 from dltpose.errors import DatasetNotFoundError
 from dltpose.datasets.models_info import compute_models_info
-from dltpose.datasets.presets import DatasetPreset, available_presets, custom_preset, load_preset, with_camera
+from dltpose.datasets.presets import (ConfigError, DatasetPreset, available_presets, custom_preset, load_preset,
+                                      with_camera)
+from dltpose.datasets.symmetry_check import ElementCheck, check_symmetries
 
 BOP_DATASETS_PAGE = "https://bop.felk.cvut.cz/datasets/"
 _noticed: set[str] = set()
@@ -31,12 +39,15 @@ _noticed: set[str] = set()
 @dataclass(frozen=True)
 class DatasetSource:
     """Where a dataset's data lives. ``dataset_dir`` is ``ROOT/NAME`` (None for built-in models);
-    ``models_dir`` holds ``obj_OBJID.ply`` in mm; ``builtin`` says the models are stand-ins."""
+    ``models_dir`` holds ``obj_OBJID.ply`` in mm; ``builtin`` says the models are stand-ins;
+    ``symmetry_checks`` each object's listed symmetries as measured on its model
+    (:mod:`dltpose.datasets.symmetry_check`; empty when ``DLTPOSE_TRUST_SYMMETRIES`` is set)."""
     preset: DatasetPreset
     dataset_dir: Path | None
     models_dir: Path
     models_info: dict[int, ModelInfo]
     builtin: bool
+    symmetry_checks: dict[int, list[ElementCheck]] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -81,6 +92,36 @@ def _check_models(preset: DatasetPreset, models_dir: Path, infos: dict[int, Mode
                                        f"dltpose.datasets.models_info --models {models_dir})")
 
 
+def _check_symmetric_ids(preset: DatasetPreset, infos: dict[int, ModelInfo], info_source: str) -> None:
+    """The preset's ``symmetric_obj_ids`` (when it states them) against models_info: an object it
+    names must have symmetries there (else the targets of a symmetric object would be those of an
+    asymmetric one); one models_info lists symmetries for that it does not name gets a note."""
+    if preset.symmetric_obj_ids is None:
+        return
+    named = set(preset.symmetric_obj_ids)
+    missing = [i for i in preset.obj_ids if i in named and i in infos and not infos[i].is_symmetric]
+    if missing:
+        raise ConfigError(preset.source or preset.name, "symmetric_obj_ids",
+                          f"names object {missing[0]} as symmetric, but {info_source} lists no symmetries "
+                          f"(symmetries_discrete, symmetries_continuous) for it: use BOP's models_info.json, or "
+                          f"add them (python -m dltpose.models_info --models DIR --symmetries detects them)")
+    extra = [i for i in preset.obj_ids if i not in named and i in infos and infos[i].is_symmetric]
+    if extra:
+        note(f"{info_source} lists symmetries for object(s) {extra}, which {preset.source or preset.name}'s "
+             f"symmetric_obj_ids does not name; models_info's symmetries are the ones used")
+
+
+def _checked(preset: DatasetPreset, dataset_dir: Path | None, models_dir: Path, infos: dict[int, ModelInfo],
+             builtin: bool) -> DatasetSource:
+    """The source, once its models, its symmetries and its preset's symmetric ids are checked."""
+    _check_models(preset, models_dir, infos)
+    path = models_info_path(models_dir)
+    info_source = str(path) if path.is_file() else f"models_info (computed: no {path})"
+    _check_symmetric_ids(preset, infos, info_source)
+    checks = check_symmetries(models_dir, infos, preset.obj_ids, path)
+    return DatasetSource(preset, dataset_dir, models_dir, infos, builtin=builtin, symmetry_checks=checks)
+
+
 def _builtin(preset: DatasetPreset, why: str) -> DatasetSource:
     """The preset's built-in models (one notice line per dataset and process)."""
     name = preset.name
@@ -95,8 +136,7 @@ def _builtin(preset: DatasetPreset, why: str) -> DatasetSource:
         note(f"{preset.title.split(' (')[0]}: {why}, so using the built-in stand-in models in "
              f"{preset.builtin_models}; {real}")
     infos = load_models_info(models_info_path(preset.builtin_models))
-    _check_models(preset, preset.builtin_models, infos)
-    return DatasetSource(preset, None, preset.builtin_models, infos, builtin=True)
+    return _checked(preset, None, preset.builtin_models, infos, builtin=True)
 
 
 def open_dataset(name: str, bop_path: str | Path | None = None) -> DatasetSource:
@@ -142,6 +182,4 @@ def open_dataset(name: str, bop_path: str | Path | None = None) -> DatasetSource
         cam_file = dataset_dir / preset.camera_file
         if cam_file.is_file():
             preset = with_camera(preset, load_camera(cam_file))
-    infos = _models_info(models_dir)
-    _check_models(preset, models_dir, infos)
-    return DatasetSource(preset, dataset_dir, models_dir, infos, builtin=False)
+    return _checked(preset, dataset_dir, models_dir, _models_info(models_dir), builtin=False)

@@ -31,6 +31,9 @@ frame points (``.npz``, mm) for ``dltpose.analysis``; ``--overlays DIR`` draws, 
 resolution, the outline of the model's rendered silhouette at the estimated pose (magenta, with
 its object id) and at the ground truth (green), with a legend.
 
+The symmetries the data folder's models_info.json lists are checked against its models first
+(:func:`dltpose.datasets.symmetry_check.check_symmetries`; ``DLTPOSE_TRUST_SYMMETRIES=1`` skips it).
+
 This module is the command line; the work is in :mod:`dltpose.infer.estimate` (per instance),
 :mod:`dltpose.infer.models` (what is loaded once) and :mod:`dltpose.infer.outputs`.
 """
@@ -55,6 +58,7 @@ from dltpose.bop.results import (PoseEstimate, check_submission, parse_results_f
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
 from dltpose.bop.targets import default_targets, read_targets
 from dltpose.cli import add_device_argument, check_output_file, choose_device, note
+from dltpose.datasets.symmetry_check import check_symmetries
 from dltpose.detector.oracle import external_image_detections, oracle_detections
 from dltpose.detector.predict import Detector
 from dltpose.errors import DatasetNotFoundError, DltposeError
@@ -127,6 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     infos = {}                   # models_info: symmetries for ICP's starts and the surface-point frames
     if layout.models_info_path(models_dir).is_file():
         infos = load_models_info(layout.models_info_path(models_dir))
+        check_symmetries(models_dir, infos, sorted(models))     # the symmetries ICP's starts and points use
     surfaces = load_surfaces(models_dir, sorted(models), seed=args.seed, infos=infos) if not args.no_icp else {}
     outline = {}                 # object id -> the renderer of its model, for the overlays' outlines
     if args.overlays is not None:

@@ -51,6 +51,7 @@ from dltpose.bop.gt_exr import GtFrame, read_gt_exr
 from dltpose.bop.images import read_depth, read_rgb
 from dltpose.bop.models_info import ModelInfo, load_models_info
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
+from dltpose.datasets.symmetry_check import check_symmetries
 from dltpose.geometry.canonical_pose import SymmetryGroupError, symmetry_group, target_pose
 from dltpose.learn.crop import CropInfo, apply_crop, backproject_crop, crop_box, crop_indices
 from dltpose.learn.inputs import LEGACY_INPUT, check_input_mode, encode_crop
@@ -83,12 +84,16 @@ def load_object_specs(dataset_dir: str | Path, obj_ids: Sequence[int] | None = N
                       keypoints_dir: str | Path | None = None) -> dict[int, ObjectSpec]:
     """``{obj_id: ObjectSpec}`` (sorted) for ``obj_ids`` (None: every object of
     ``dataset_dir/models/models_info.json``), keypoints from ``keypoints_dir/obj_OBJID.json``
-    (default ``dataset_dir/keypoints``). A missing object or keypoint file raises BopFormatError."""
+    (default ``dataset_dir/keypoints``). A missing object or keypoint file raises BopFormatError;
+    a listed symmetry that does not map its model onto itself raises
+    :class:`dltpose.datasets.symmetry_check.SymmetryMismatchError` (unless
+    ``DLTPOSE_TRUST_SYMMETRIES`` is set)."""
     dataset_dir = Path(dataset_dir)
     info_path = layout.models_info_path(dataset_dir / "models")
     infos = load_models_info(info_path)
     kdir = Path(keypoints_dir) if keypoints_dir is not None else layout.keypoints_dir(dataset_dir)
     ids = sorted(infos) if obj_ids is None else sorted({int(i) for i in obj_ids})
+    check_symmetries(dataset_dir / "models", infos, ids, info_path)
     out = {}
     for obj_id in ids:
         if obj_id not in infos:
