@@ -43,7 +43,7 @@ does not spend the cup's ~30 s of CoACD.
 Shipped entries
 ---------------
 An entry may also be shipped under the key of another file of the same surface
-(:func:`ship_parts_as`): the built-in IC-BIN rungs' cups (``icbin-nocs``, ``icbin-printed``) are
+(:func:`ship_parts_as`): the built-in IC-BIN rungs' cups (``icbinnocs``, ``icbinprinted``) are
 the plain cup made finer, so physics collides them as the plain cup's parts, stored under their
 keys, and no CoACD run is needed for them either. :func:`ship_builtin` refreshes the folder for
 the built-in models (run it after ``python -m dltpose.builtin_models`` has rewritten them)::
@@ -408,7 +408,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                     "shapes of concave models, read when the cache has none).")
     ap.add_argument("--ship-builtin", action="store_true",
                     help="refresh them for the built-in IC-BIN models: the plain cup's parts under its own key "
-                         "and under the rung cups' keys (icbin-nocs, icbin-printed); entries of no current model "
+                         "and under the rung cups' keys (icbinnocs, icbinprinted); entries of no current model "
                          "are removed. Run it after python -m dltpose.builtin_models")
     ap.add_argument("--into", type=Path, default=SHIPPED_DIR, metavar="DIR",
                     help="the folder of shipped entries (default: assets/convex_parts)")

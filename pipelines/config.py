@@ -94,8 +94,8 @@ SCHEMA: dict[str, Any] = {
                   check=device_name),
     "assets": {
         "symmetries": _str("auto", ("auto", "detect", "keep"),
-                           "auto: detect from the geometry when models_info.json records none; detect: always; "
-                           "keep: never"),
+                           "auto: detect from the geometry when models_info.json is missing or, for models other "
+                           "than the built-in ones, records none; detect: always; keep: never"),
         "keypoints": _str("auto", ("auto", "symmetric", "optimized", "fps", "bbox"), "keypoint method"),
         "num_keypoints": _int(4, 4, "keypoints per object"),
         "seed": _int(0, 0, "keypoint seed"),

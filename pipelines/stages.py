@@ -94,7 +94,9 @@ def _needs_symmetries(cfg: Mapping[str, Any]) -> bool:
         return mode == "detect"
     src = _source(cfg)
     recorded = models_info_path(src.models_dir).is_file()
-    return not recorded or not any(info.is_symmetric for info in src.models_info.values())
+    # The built-in models' records are the project's own and final: a print can break the
+    # symmetries of a shape (icbinprinted's cup), which detection from the geometry would restore.
+    return not recorded or (not src.builtin and not any(info.is_symmetric for info in src.models_info.values()))
 
 
 def _assets_plan(ctx: Context) -> Plan:

@@ -153,8 +153,8 @@ def test_the_colour_coded_rung_learns_well_below_the_mean_radius(render_split, t
     training loop (real data path, augmentation included) must beat each crop's mean radius on
     held-out scenes within a few thousand samples. 4 scenes x 6 frames at 160 x 120, the last
     scene validates; about 4,000 samples of a slim network."""
-    data = render_split(("train_pbr", 4), dataset="icbin-nocs", scenes=4, frames=6)
-    r = run_module("dltpose.train", "--data", str(data), "--dataset", "icbin-nocs", "--per-dataset",
+    data = render_split(("train_pbr", 4), dataset="icbinnocs", scenes=4, frames=6)
+    r = run_module("dltpose.train", "--data", str(data), "--dataset", "icbinnocs", "--per-dataset",
                    "--backbone", "resnet10-w0.25", "--decoder-width", "8", "--crop-size", "32", "--batch-size", "16",
                    "--epochs", "16", "--max-steps", "17", "--val-fraction", "0.25", "--curve-every", "2000",
                    "--out", str(tmp_path / "run"), "--device", "cpu")

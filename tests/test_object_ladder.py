@@ -152,8 +152,8 @@ def test_print_is_a_seeded_solid_field():
 
 def test_presets_of_the_rungs():
     icbin = load_preset("icbin")
-    for name, rung, sym in (("icbin-plain", "plain", (1,)), ("icbin-nocs", "nocs", ()),
-                            ("icbin-printed", "printed", ())):
+    for name, rung, sym in (("icbinplain", "plain", (1,)), ("icbinnocs", "nocs", ()),
+                            ("icbinprinted", "printed", ())):
         datasets._noticed.clear()
         src = open_dataset(name)
         p = src.preset
@@ -170,13 +170,13 @@ def test_a_variant_under_a_bop_root(tmp_path, capsys):
     """BOP_PATH set for the real datasets does not hide a variant's built-in models; generated data
     (ROOT/NAME/models) is read as it is for any dataset."""
     datasets._noticed.clear()
-    src = open_dataset("icbin-nocs", bop_path=tmp_path)
+    src = open_dataset("icbinnocs", bop_path=tmp_path)
     assert src.builtin and src.models_dir == RUNG_MODELS_DIRS["nocs"]
     err = capsys.readouterr().err
-    assert "variant of icbin" in err and "--dataset icbin" in err and "icbin-nocs_base.zip" not in err
-    shutil.copytree(RUNG_MODELS_DIRS["nocs"], tmp_path / "icbin-nocs" / "models")
-    src = open_dataset("icbin-nocs", bop_path=tmp_path)
-    assert not src.builtin and src.models_dir == tmp_path / "icbin-nocs" / "models"
+    assert "variant of icbin" in err and "--dataset icbin" in err and "icbinnocs_base.zip" not in err
+    shutil.copytree(RUNG_MODELS_DIRS["nocs"], tmp_path / "icbinnocs" / "models")
+    src = open_dataset("icbinnocs", bop_path=tmp_path)
+    assert not src.builtin and src.models_dir == tmp_path / "icbinnocs" / "models"
     assert src.preset.symmetric_obj_ids == ()
 
 

@@ -25,8 +25,8 @@ from pipelines.engine.runner import Console, RunLog, clean_line, run_command
 from pipelines.stages import STAGE_NAMES, STAGES
 
 # The tiny preset cut down to seconds per stage: 2 training frames, 1 test frame at 160x120,
-# two epochs of two steps.
-MICRO = ["render_train.scenes=2", "render_train.frames_per_scene=1", "render_train.image_scale=0.25",
+# two epochs of two steps, on the plain stand-ins (dataset icbin: the folder names below).
+MICRO = ["dataset=icbin", "render_train.scenes=2", "render_train.frames_per_scene=1", "render_train.image_scale=0.25",
          "render_test.scenes=1", "render_test.frames_per_scene=1", "render_test.image_scale=0.25",
          "train.epochs=1", "train.max_steps=2", "train.batch_size=4", "infer.overlays=false"]
 RAN = re.compile(r"^\[pipeline\] \d+/\d+ (\w+): start", re.M)
@@ -103,7 +103,7 @@ def test_full_run_records_config_log_scores(run_a):
     cfg = C.load_preset("tiny")
     saved = C.build_config(saved=run / "config.yaml")
     assert saved["train"]["epochs"] == 1 and saved["render_train"]["scenes"] == 2
-    assert saved["train"]["decoder_width"] == cfg["train"]["decoder_width"] == 16
+    assert saved["train"]["decoder_width"] == cfg["train"]["decoder_width"] == 8
     # The log: one start/finish event per stage and the commands' own output.
     log = (run / "pipeline.log").read_text()
     for name in STAGE_NAMES[:3] + STAGE_NAMES[4:]:
@@ -361,10 +361,11 @@ def test_presets():
     assert 200 <= t["render_train"]["scenes"] * t["render_train"]["frames_per_scene"] <= 500
     assert 15 <= t["render_test"]["scenes"] * t["render_test"]["frames_per_scene"] <= 30
     assert t["render_test"]["seed"] != t["render_train"]["seed"]
-    assert (t["train"]["backbone"], t["train"]["decoder_width"], t["train"]["crop_size"]) == ("resnet18", 16, 64)
+    assert t["dataset"] == "icbinprinted"              # the rung that learns on 2 cores (docs/experiments.md)
+    assert (t["train"]["backbone"], t["train"]["decoder_width"], t["train"]["crop_size"]) == ("resnet18-w0.5", 8, 64)
     assert t["infer"]["oracle_masks"] is True
-    steps = t["train"]["epochs"] * t["train"]["max_steps"]
-    assert 10 * 60 <= steps * 0.45 <= 15 * 60          # at the measured 0.3-0.6 s per step
+    samples = t["train"]["epochs"] * t["train"]["max_steps"] * t["train"]["batch_size"]
+    assert 5 * 60 <= samples / 100 <= 9 * 60           # at the measured ~100 samples/s of the training loop
     p = C.resolve(C.load_preset("paper"))
     assert (p["train"]["backbone"], p["train"]["batch_size"], p["detector"]["backbone"]) == ("resnet152", 32, "resnet50")
     assert 200 <= p["train"]["epochs"] <= 250 and p["infer"]["oracle_masks"] is False
@@ -375,7 +376,7 @@ def test_presets():
     c = C.resolve(C.load_preset("cpu30"))
     assert 2000 <= c["render_train"]["scenes"] * c["render_train"]["frames_per_scene"] <= 5000
     assert c["render_test"]["seed"] != c["render_train"]["seed"] and c["infer"]["oracle_masks"] is True
-    assert c["train"]["epochs"] * c["train"]["max_steps"] * 0.38 <= 30 * 60      # at the measured s/step
+    assert c["train"]["epochs"] * c["train"]["max_steps"] * c["train"]["batch_size"] / 100 <= 30 * 60   # ~100 samples/s
 
 
 def test_hashes_change_only_downstream_of_a_setting():
@@ -540,3 +541,10 @@ def test_kill_9_of_the_runner_kills_the_commands_workers_too(tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     assert int(pidfile.read_text()) in kids            # guard, command and the command's worker
+
+
+def test_assets_keep_the_built_in_models_records_without_symmetries(tmp_path):
+    """The printed stand-ins record no symmetries (the print breaks the cup's): detecting them
+    from the geometry would make the cup symmetric again."""
+    cfg = C.resolve(C.apply_overrides(C.load_preset("tiny"), ["dataset=icbinprinted"]))
+    assert _modules(_plan("assets", cfg, tmp_path)) == [None, "dltpose.keypoints"]

@@ -1,19 +1,19 @@
-# cpu30: the learning issue's accuracy run on a 2-core CPU without a GPU: 2,000 generated frames
-# at 320x240, 24 minutes of ResNet-18 training (within the 30-minute budget), oracle masks, and an
-# 80-frame held-out test split (another seed).
+# cpu30: the accuracy run on a 2-core CPU without a GPU: 2,000 generated frames of the printed
+# IC-BIN stand-ins at 320x240, 30 minutes of training of a half-width ResNet-18, oracle masks, and
+# an 80-frame held-out test split (another seed).
 #
 #   python -m pipelines.train_from_synthetic --preset cpu30 --out runs/icbin-cpu30
 #
-# Time on the 2-core machine, about 32 minutes: 2,000 pyrender frames with 2 workers ~3.5 min
-# (10.7 frames/s); 80 test frames ~20 s; training 14 epochs x 275 steps of batch 16 ~24 min
-# (0.38 s/step when measured; 0.97 s/step, 63 min, on a later day of the shared machine, see
-# docs/experiments.md; --patience 1 lets the learning rate drop to 1e-4 inside the budget); inference
-# with and without ICP ~1.5 min; evaluation and report ~1 min. Its figures (with the paper's minmax
-# input, before the xyz default) are in docs/measurements.md.
+# Time on the quiet 2-core machine, about 45 minutes: 2,000 pyrender frames with 2 workers ~8 min;
+# 80 test frames ~30 s; training 30 epochs x 375 steps of batch 16 (180,000 samples) at about 100
+# samples/s ~30 min (the printed rung's curve is still falling at 40,000 samples, see
+# docs/experiments.md, "Learning curves"; patience 2 lets the learning rate drop inside the
+# budget); inference with and without ICP ~1.5 min; evaluation, diagnosis and report ~4 min. Not
+# yet run end to end with these settings.
 #
 # Keys not given here take the defaults listed in pipelines/config.py (SCHEMA).
 preset: cpu30
-dataset: icbin
+dataset: icbinprinted       # the printed stand-ins (docs/experiments.md, "Learning curves")
 bop_path: null
 device: auto
 
@@ -50,18 +50,18 @@ detector:                   # not trained here (infer.oracle_masks)
   workers: 0
 
 train:
-  backbone: resnet18
-  decoder_width: 16
+  backbone: resnet18-w0.5
+  decoder_width: 8
   crop_size: 64
   batch_size: 16
-  epochs: 14
-  max_steps: 275            # per epoch: 3,850 steps in all
-  patience: 1
+  epochs: 30
+  max_steps: 375            # per epoch: 11,250 steps, 180,000 samples in all
+  patience: 2
   mix_images: 8
   per_dataset: true
   lr: 0.001
   val_fraction: 0.025       # 2 of the 80 scenes validate
-  workers: 1
+  workers: 0                # a loader process takes its CPU from the network on 2 cores (bench.train)
   seed: 0
 
 infer:

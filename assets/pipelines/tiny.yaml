@@ -1,17 +1,22 @@
-# tiny: the README's main command. The whole job on a laptop without a GPU: on a 2-core CPU it
-# should finish in about 20-25 minutes (budget 30), most of it training.
+# tiny: the README's main command. The whole job on a laptop without a GPU, within 15 minutes on
+# a quiet 2-core CPU, most of it training.
 #
-#   python -m pipelines.train_from_synthetic                     # = --preset tiny --dataset icbin
+#   python -m pipelines.train_from_synthetic                     # = --preset tiny
 #
-# Budget (2 cores, no GPU): assets ~10 s; 300 training frames at 320x240 with pyrender ~1.5 min
-# (about 4 frames/s); 20 test frames ~15 s; training 6 epochs x 250 steps of batch 16 at
-# ~0.3-0.6 s/step = 8-15 min; inference with and without ICP on 20 frames ~1 min; evaluation of
-# both CSVs ~1 min; report ~10 s. Oracle masks (the generator's ground-truth visible masks)
-# stand in for the detector, so no detector is trained.
+# IC-BIN on the printed built-in stand-ins (icbinprinted): on 2 cores the plain carton's
+# radial error stays above each crop's mean radius for 72,000 samples, the printed one's falls
+# below it within 16,000 (docs/experiments.md, "Learning curves"). With a BOP root and
+# dataset=icbin the real models are used instead.
+#
+# Budget (2 cores, no GPU): assets ~10 s; 300 training frames at 320x240 with pyrender ~1.5 min;
+# 20 test frames ~15 s; training 2,750 steps of batch 16 of a half-width ResNet-18 at about 100
+# samples/s = ~7.5 min; inference with and without ICP on 20 frames ~1 min; evaluation of both
+# CSVs ~1 min; the diagnosis ~2.5 min; report ~10 s. Oracle masks (the generator's ground-truth
+# visible masks) stand in for the detector, so no detector is trained.
 #
 # Keys not given here take the defaults listed in pipelines/config.py (SCHEMA).
 preset: tiny
-dataset: icbin
+dataset: icbinprinted      # the printed stand-ins: the plain carton does not learn on 2 cores (docs/experiments.md)
 bop_path: null
 device: auto
 
@@ -48,16 +53,16 @@ detector:                   # not trained here (infer.oracle_masks); CPU-sized f
   workers: 0
 
 train:
-  backbone: resnet18
-  decoder_width: 16         # the fast CPU setting
+  backbone: resnet18-w0.5   # a half-width ResNet-18: 2.6x the samples/s of resnet18 on 2 cores, the same curve per sample
+  decoder_width: 8
   crop_size: 64
   batch_size: 16
-  epochs: 6
-  max_steps: 250            # per epoch: 1,500 steps in all
+  epochs: 11
+  max_steps: 250            # per epoch: 2,750 steps, 44,000 samples in all
   per_dataset: true         # one network for both objects (half the training time of one each)
   lr: 0.001
   val_fraction: 0.1         # 2 of the 12 scenes validate
-  workers: 0
+  workers: 0                # a loader process takes its CPU from the network's threads on 2 cores (bench.train)
   seed: 0
 
 infer:

@@ -17,15 +17,15 @@ them are not comparable with BOP's.
 The objects come in three rungs of appearance, each a dataset preset of its own, with the same
 geometry (same surface, bounding box, frame and object ids) and only the colours changed:
 
-* ``plain`` (presets ``icbin`` and its alias ``icbin-plain``, ``assets/icbin/models``): the
+* ``plain`` (presets ``icbin`` and its alias ``icbinplain``, ``assets/icbin/models``): the
   stand-ins above, the cup in one colour (continuously symmetric about z), the carton with its
   linear gradient.
-* ``nocs`` (preset ``icbin-nocs``, ``assets/icbin-nocs/models``): colour-coded. Every vertex is
+* ``nocs`` (preset ``icbinnocs``, ``assets/icbinnocs/models``): colour-coded. Every vertex is
   coloured by its NOCS coordinate (:func:`dltpose.geometry.dense_maps.nocs`, from the model's
   models_info bounding box): ``sRGB = round(255 * (v - bbox_min) / bbox_size)`` per axis (x red,
   y green, z blue), so the bbox's min corner is black and its max corner white. The colour is the
   training target itself: the sanity rung that any working training loop learns in minutes.
-* ``printed`` (preset ``icbin-printed``, ``assets/icbin-printed/models``): a seeded procedural
+* ``printed`` (preset ``icbinprinted``, ``assets/icbinprinted/models``): a seeded procedural
   print that breaks every symmetry, as a real carton's print does: a solid (3-D) colour field of
   the model point (:func:`print_colors`), a base colour under tilted stripes and soft-edged blobs
   of distinct colours with features of 10-30 mm, deterministic from ``PRINT_SEED``.
@@ -237,8 +237,8 @@ def _finish(v: np.ndarray, f: np.ndarray, color: tuple[int, int, int]) -> Mesh:
 # The rungs: the same meshes, coloured by their NOCS coordinate or by a seeded print
 
 RUNGS = ("plain", "nocs", "printed")
-RUNG_MODELS_DIRS = {"plain": ICBIN_MODELS_DIR, "nocs": ASSETS_DIR / "icbin-nocs" / "models",
-                    "printed": ASSETS_DIR / "icbin-printed" / "models"}
+RUNG_MODELS_DIRS = {"plain": ICBIN_MODELS_DIR, "nocs": ASSETS_DIR / "icbinnocs" / "models",
+                    "printed": ASSETS_DIR / "icbinprinted" / "models"}
 MAX_EDGE_MM = 4.0            # the coloured rungs' longest edge: the size of one vertex colour's patch
 PRINT_SEED = 280_2024        # the print's seed (object id appended): change it and the print changes
 # The print's palette (sRGB): distinct, saturated colours and a paper white and a near black.

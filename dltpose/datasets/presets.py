@@ -220,7 +220,7 @@ def parse_preset(d: dict, path: Path, custom: bool = False) -> DatasetPreset:
 
 def load_preset(name: str) -> DatasetPreset:
     """The built-in preset of a BOP dataset (``icbin``, ``lmo``, ``ycbv``, ``tless``, ``tudl``,
-    ``itodd``, ``hb``, ``lm``) or of a variant of one (``icbin-nocs``, ...). For custom datasets
+    ``itodd``, ``hb``, ``lm``) or of a variant of one (``icbinnocs``, ...). For custom datasets
     use :func:`dltpose.datasets.open_dataset`."""
     path = PRESETS_DIR / f"{name}.yaml"
     if name == GENERIC or not path.is_file():

@@ -3,10 +3,10 @@
     open_dataset("icbin")                      # no root: built-in stand-in models (one notice line)
     open_dataset("ycbv", bop_path="/data/bop") # ROOT/ycbv/models/obj_000001.ply ...
     open_dataset("mybin", bop_path=ROOT)       # custom: ROOT/mybin/models/*.ply [+ dataset.yaml, camera.json]
-    open_dataset("icbin-nocs")                 # a variant (extends: icbin): its built-in models
+    open_dataset("icbinnocs")                 # a variant (extends: icbin): its built-in models
 
 The BOP root comes from ``bop_path`` (the CLIs' ``--bop-path``) or the ``BOP_PATH`` environment
-variable. A variant preset (one that ``extends`` another, e.g. the IC-BIN rungs ``icbin-nocs``) is
+variable. A variant preset (one that ``extends`` another, e.g. the IC-BIN rungs ``icbinnocs``) is
 no BOP dataset: under a root it reads ``ROOT/NAME/models`` when that holds models (generated data
 carries a copy), else its built-in models, as without a root. Everything returned is in BOP
 units: models in mm, camera K in px.

@@ -1,9 +1,9 @@
 # IC-BIN's camera, test block and recipe with the colour-coded built-in stand-ins
-# (assets/icbin-nocs/models): the same meshes, each vertex coloured by its NOCS coordinate,
+# (assets/icbinnocs/models): the same meshes, each vertex coloured by its NOCS coordinate,
 # sRGB = round(255 * (v - bbox_min) / bbox_size). The sanity rung: the colour is the target.
 # The colour breaks the cup's symmetry, so no object is symmetric.
 extends: icbin
-name: icbin-nocs
+name: icbinnocs
 title: IC-BIN, colour-coded (NOCS) built-in stand-ins (dltpose)
 symmetric_obj_ids: []
-builtin_models: icbin-nocs/models
+builtin_models: icbinnocs/models
