@@ -16,7 +16,6 @@ with the mean-radius baseline: the picture that ranks learning changes.
 from __future__ import annotations
 
 import argparse
-import io
 from pathlib import Path
 from typing import Sequence
 
@@ -24,6 +23,7 @@ import numpy as np
 import torch
 
 from dltpose import runs
+from dltpose.analysis.pictures import png_bytes, pyplot
 from dltpose.bop.fileio import save_json
 from dltpose.cli import note, run_cli
 from dltpose.errors import DltposeError
@@ -148,22 +148,6 @@ def format_curve(doc: dict) -> str:
 
 # --- pictures -------------------------------------------------------------------------------------
 
-def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def _png(fig) -> bytes:
-    """PNG bytes without Software/date metadata (deterministic), figure closed."""
-    plt = _pyplot()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight", metadata={"Software": None})
-    plt.close(fig)
-    return buf.getvalue()
-
-
 def _minutes_axis(ax, samples: Sequence[float], minutes: Sequence[float]) -> None:
     """A top axis in training minutes, interpolated from the (samples, minutes) points."""
     s, m = np.asarray(samples, dtype=float), np.asarray(minutes, dtype=float)
@@ -178,7 +162,7 @@ def plot_scored_curve(doc: dict) -> bytes:
     """Four panels (radial MAE, surface p50, AR without ICP, AR with ICP) against thousands of
     samples; per object the network (solid, dots) and the untrained and mean-radius baselines
     (dashed, dotted)."""
-    plt = _pyplot()
+    plt = pyplot()
     figs = FIGURES if doc["icp"] else FIGURES[:3]
     fig, axes = plt.subplots(1, len(figs), figsize=(4.2 * len(figs), 3.8), layout="constrained")
     xs = [p["samples"] / 1000.0 for p in doc["points"]]
@@ -199,7 +183,7 @@ def plot_scored_curve(doc: dict) -> bytes:
         ax.grid(alpha=0.3)
     np.atleast_1d(axes)[0].legend(fontsize=7)
     fig.suptitle(f"{doc['run']} on {doc['dataset']}/{doc['split']} ({doc['images']} images)", fontsize=9)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def plot_validation_curves(docs: Sequence[dict], labels: Sequence[str]) -> bytes:
@@ -207,7 +191,7 @@ def plot_validation_curves(docs: Sequence[dict], labels: Sequence[str]) -> bytes
     radial MAE and surface error p50 per object, against samples (top row) and training minutes
     (bottom row), each run in its colour, each object in its line style, the first run's
     mean-radius baselines in grey with the object's line style."""
-    plt = _pyplot()
+    plt = pyplot()
     obj_ids = sorted({o for d in docs for o in d["baselines"]["mean-radius"]}, key=int)
     fig, axes = plt.subplots(2, 2, figsize=(10, 7.5), squeeze=False, layout="constrained")
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -231,7 +215,7 @@ def plot_validation_curves(docs: Sequence[dict], labels: Sequence[str]) -> bytes
             ax.set_title(f"validation {title}")
             ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
-    return _png(fig)
+    return png_bytes(fig)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -13,6 +13,7 @@ from typing import Sequence
 
 import numpy as np
 
+from dltpose.analysis.pictures import pyplot
 from dltpose.bop.fileio import atomic_path
 from dltpose.pose import ransac_umeyama
 from dltpose.eval.errors import mspd, mssd
@@ -36,10 +37,7 @@ def percentile_table(errors: np.ndarray, percentiles: Sequence[float] = PERCENTI
 
 
 def _figure():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+    return pyplot()
 
 
 def _save(fig, path: str | Path) -> Path:

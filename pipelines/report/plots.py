@@ -2,26 +2,11 @@
 curves and the recall sweep (the paper's Fig. 6)."""
 from __future__ import annotations
 
-import io
 from typing import Sequence
 
 import numpy as np
 
-
-def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def _png(fig) -> bytes:
-    """The figure as PNG bytes without Software/date metadata, then closed."""
-    plt = _pyplot()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100, bbox_inches="tight", metadata={"Software": None})
-    plt.close(fig)
-    return buf.getvalue()
+from dltpose.analysis.pictures import png_bytes as _png, pyplot as _pyplot
 
 
 def plot_training(name: str, history: Sequence[dict]) -> bytes:
