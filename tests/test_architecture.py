@@ -4,6 +4,7 @@ the old module names still importing as the same modules."""
 from __future__ import annotations
 
 import importlib
+import re
 import subprocess
 import sys
 import warnings
@@ -36,8 +37,9 @@ COMMANDS = [
     "pipelines.train_from_synthetic", "pipelines.evaluate_bop", "pipelines.report", "pipelines.demo",
     "dltpose.train", "dltpose.infer", "dltpose.eval", "dltpose.detector.train", "dltpose.models_info",
     "dltpose.keypoints", "dltpose.dataset_info", "dltpose.builtin_models", "dltpose.analysis",
+    "dltpose.analysis.curve",
     "bench.dlt", "bench.pose", "bench.render", "bench.eval", "bench.train", "bench.infer", "bench.pipeline",
-    "bench.annotate", "bench.cycles", "bench.physics",
+    "bench.annotate", "bench.cycles", "bench.physics", "bench.mutations",
 ]
 
 
@@ -97,6 +99,16 @@ def test_every_documented_command_answers_help():
     for m, r in results:
         assert r.stdout.lstrip().startswith("usage:"), (m, r.stdout[:200])
         assert "DeprecationWarning" not in r.stderr, (m, r.stderr[-500:])
+
+
+def test_the_readme_is_a_manual_not_a_diary():
+    """The README says what to run and what it gives today: no dates, no reruns (history goes to
+    docs/), and every ``python -m`` command it names is one whose ``--help`` is tested above."""
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    assert not re.findall(r"\b20\d\d-\d\d-\d\d\b", text)
+    assert not re.findall(r"\brerun", text, flags=re.I)
+    named = set(re.findall(r"python -m ([A-Za-z_][\w.]*)", text))
+    assert named and named <= set(COMMANDS), sorted(named - set(COMMANDS))
 
 
 def test_moved_modules_import_under_their_old_names():
