@@ -250,7 +250,9 @@ def test_ply_reads_quads_and_big_endian(tmp_path):
 def test_real_scan_reads_with_uv(ycbv_models):
     m = bop.load_model(ycbv_models / "obj_000001.ply")
     assert m.vertices.shape == (9951, 3) and m.faces.shape == (15728, 3)
-    assert m.uv is not None and m.texture_file == "obj_000001.png"
+    # the PLY names its texture; the fixtures ship no PNG, so the loaded model is untextured
+    assert m.uv is not None and read_ply(ycbv_models / "obj_000001.ply").texture_file == "obj_000001.png"
+    assert (ycbv_models / "obj_000001.png").is_file() or m.texture_file is None
     assert np.allclose(m.vertices[0], [-45.0355, -22.5, -66.936])
 
 

@@ -239,7 +239,7 @@ def test_kill_9_during_training_then_resume_gives_the_same_scores(run_a, run_c, 
 def test_a_failing_stage_stops_the_pipeline_with_its_error_line(run_a, tmp_path):
     run = _copy(run_a[0], tmp_path / "f")
     missing = tmp_path / "nothing.pth"
-    r = pipeline("--out", str(run), *MICRO, f"train.pretrained={missing}")
+    r = pipeline("--out", str(run), *MICRO, "train.backbone=resnet18", f"train.pretrained={missing}")
     assert r.returncode == 2
     last = r.stderr.strip().splitlines()[-1]
     assert last.startswith("error: stage train failed (exit status 2): error: ") and str(missing) in last, last
