@@ -35,6 +35,7 @@ import torch
 
 from dltpose import runs
 from dltpose.bop.fileio import load_json, save_json
+from dltpose.errors import DltposeError
 from dltpose.learn.checkpoint import save_checkpoint
 from dltpose.learn.samples import RADIAL_UNIT_MM
 from dltpose.pose.dlt import solve_dlt
@@ -174,6 +175,5 @@ def load_curve(model_folder: str | Path) -> dict:
     path = runs.curve_path(model_folder)
     doc = load_json(path)
     if not isinstance(doc, dict) or doc.get("kind") != CURVE_KIND or not isinstance(doc.get("points"), list):
-        from dltpose.errors import DltposeError
         raise DltposeError(f"{path}: not a learning curve of dltpose.train (field 'kind' must be {CURVE_KIND!r})")
     return doc
