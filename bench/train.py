@@ -180,12 +180,8 @@ class LoopData:
         self.instances = len(ds)
 
     def dataset(self):
-        from dltpose.learn.augment import AugmentConfig
-        from dltpose.learn.samples import InstanceDataset
-        c = self.cfg
-        return InstanceDataset(self.dataset_dir, c.split, self.obj_ids, crop_size=c.crop_size, min_visib=c.min_visib,
-                               augment=AugmentConfig() if c.augment else None, seed=c.seed,
-                               scene_ids=self.train_scenes, cache_frames=max(4, c.mix_images), input_mode=c.input)
+        from dltpose.train.loop import training_dataset
+        return training_dataset(self.cfg, self.obj_ids, self.train_scenes, train=True)
 
     def batches(self) -> Iterator[dict]:
         """Training batches, epoch after epoch, from a fresh dataset (cold frame cache)."""

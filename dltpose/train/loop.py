@@ -80,6 +80,15 @@ def split_scenes(split_dir: Path, val_fraction: float) -> tuple[list[int], list[
     return train_ids, val_ids or train_ids
 
 
+def training_dataset(cfg: TrainConfig, obj_ids: list[int], scene_ids: list[int], train: bool) -> InstanceDataset:
+    """The InstanceDataset of ``scene_ids`` as training reads it: with ``train``, augmented (when
+    ``cfg.augment``) with a frame cache that holds a batch's images; else the validation crops."""
+    extra = dict(augment=AugmentConfig() if cfg.augment else None, cache_frames=max(4, cfg.mix_images)) if train \
+        else dict(augment=None)
+    return InstanceDataset(Path(cfg.data) / cfg.dataset, cfg.split, obj_ids, crop_size=cfg.crop_size,
+                           min_visib=cfg.min_visib, seed=cfg.seed, scene_ids=scene_ids, input_mode=cfg.input, **extra)
+
+
 def _epoch_seed(seed: int, epoch: int) -> int:
     return int(np.random.SeedSequence([seed, epoch, 7]).generate_state(1)[0])
 
@@ -169,11 +178,8 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
     dataset_dir = Path(cfg.data) / cfg.dataset
     out = runs.model_dir(cfg.out, name)
     train_scenes, val_scenes = split_scenes(dataset_dir / cfg.split, cfg.val_fraction)
-    train_ds = InstanceDataset(dataset_dir, cfg.split, obj_ids, crop_size=cfg.crop_size, min_visib=cfg.min_visib,
-                               augment=AugmentConfig() if cfg.augment else None, seed=cfg.seed, scene_ids=train_scenes,
-                               cache_frames=max(4, cfg.mix_images), input_mode=cfg.input)
-    val_ds = InstanceDataset(dataset_dir, cfg.split, obj_ids, crop_size=cfg.crop_size, min_visib=cfg.min_visib,
-                             augment=None, seed=cfg.seed, scene_ids=val_scenes, input_mode=cfg.input)
+    train_ds = training_dataset(cfg, obj_ids, train_scenes, train=True)
+    val_ds = training_dataset(cfg, obj_ids, val_scenes, train=False)
     specs = train_ds.specs
     pseudo = pseudo_symmetry_transforms(cfg.pseudo_symmetries, dataset_dir, specs)
     weights, affines, twins = _tables(specs, obj_ids, cfg, pseudo)
