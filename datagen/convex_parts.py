@@ -61,7 +61,6 @@ import glob
 import hashlib
 import io
 import json
-import os
 from collections import OrderedDict
 from dataclasses import asdict, dataclass
 from functools import lru_cache
@@ -70,13 +69,13 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from dltpose import caches
 from dltpose.assets import ASSETS_DIR
 from dltpose.bop.fileio import write_bytes_atomic
 from dltpose.cli import run_cli
 from dltpose.errors import DltposeError
 
 CONVEX_VOLUME_RATIO = 0.9      # mesh volume / hull volume above this: keep the single hull
-CACHE_ENV = "DLTPOSE_CACHE_DIR"
 SHIPPED_DIR = ASSETS_DIR / "convex_parts"    # read-only entries of the built-in models (same keys)
 CACHE_FORMAT = 1               # bump when the file layout changes: old entries are then ignored
 
@@ -223,10 +222,7 @@ def decompose(vertices_mm: np.ndarray, faces: np.ndarray, params: DecompositionP
 def cache_dir() -> Path:
     """Where decompositions are kept (module docstring): ``$DLTPOSE_CACHE_DIR/convex_parts``,
     else ``$XDG_CACHE_HOME/dltpose/convex_parts``, else ``~/.cache/dltpose/convex_parts``."""
-    if os.environ.get(CACHE_ENV):
-        return Path(os.environ[CACHE_ENV]).expanduser() / "convex_parts"
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base).expanduser() / "dltpose" / "convex_parts"
+    return caches.cache_dir("convex_parts")
 
 
 def cache_key(mesh_digest: str, params: DecompositionParams) -> str:

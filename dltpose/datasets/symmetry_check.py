@@ -45,6 +45,7 @@ from typing import Iterable
 
 import numpy as np
 
+from dltpose import caches
 from dltpose.bop.fields import floats
 from dltpose.bop.fileio import write_text_atomic
 from dltpose.bop.layout import model_path, models_info_path
@@ -59,7 +60,6 @@ TOLERANCE_FRACTION = 0.05
 CONTINUOUS_TEST_DEG = tuple(15.0 + 30.0 * k for k in range(12))
 #: Setting this environment variable to 1 (or true, yes) skips the check.
 TRUST_ENV = "DLTPOSE_TRUST_SYMMETRIES"
-CACHE_ENV = "DLTPOSE_CACHE_DIR"          # the same cache root as datagen.convex_parts
 CACHE_FORMAT = 1
 
 _memo: dict[str, list["ElementCheck"]] = {}
@@ -92,10 +92,7 @@ def trusted() -> bool:
 def cache_dir() -> Path:
     """``$DLTPOSE_CACHE_DIR/symmetry_checks``, else ``$XDG_CACHE_HOME/dltpose/symmetry_checks``,
     else ``~/.cache/dltpose/symmetry_checks``."""
-    if os.environ.get(CACHE_ENV):
-        return Path(os.environ[CACHE_ENV]).expanduser() / "symmetry_checks"
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base).expanduser() / "dltpose" / "symmetry_checks"
+    return caches.cache_dir("symmetry_checks")
 
 
 def _num(x: float) -> str:
