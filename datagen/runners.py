@@ -7,8 +7,11 @@ Both hand each scene to a :class:`~datagen.job.SceneWorker` and pass its statist
 """
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
-from typing import Callable, Iterable
+import os
+import sys
+from typing import Callable, Iterable, Iterator
 
 from datagen.job import Job, SceneWorker
 
@@ -42,6 +45,29 @@ def run_in_pool(job: Job, scene_ids: Iterable[int], workers: int, on_result: Cal
     dislike fork), each with its own renderer, calling ``on_result(stats)`` in this process as
     scenes finish (in any order)."""
     ctx = mp.get_context("spawn")
-    with ctx.Pool(workers, initializer=init_pool_worker, initargs=(job,)) as pool:
+    with _blender_script_paths_hidden():
+        pool = ctx.Pool(workers, initializer=init_pool_worker, initargs=(job,))
+    with pool:
         for stats in pool.imap_unordered(render_in_pool_worker, list(scene_ids)):
             on_result(stats)
+
+
+@contextlib.contextmanager
+def _blender_script_paths_hidden() -> Iterator[None]:
+    """Take the folders that importing bpy put on ``sys.path`` off it while the pool starts.
+
+    A spawned process starts from its parent's ``sys.path``. Once this process has imported bpy
+    (reading a dataset's models can), that path holds Blender's ``scripts/modules``, whose
+    pure-Python ``bpy`` package would shadow the compiled module in the child and fail on
+    ``import _bpy``. The child's own ``import bpy`` puts the folders back."""
+    bpy = sys.modules.get("bpy")
+    if bpy is None:
+        yield
+        return
+    root = os.path.abspath(bpy.utils.resource_path("LOCAL")) + os.sep    # .../bpy/<version>/
+    saved = list(sys.path)
+    sys.path[:] = [p for p in saved if not os.path.abspath(p).startswith(root)]
+    try:
+        yield
+    finally:
+        sys.path[:] = saved

@@ -132,6 +132,21 @@ def test_same_bytes_across_shards_and_workers(run_a, tmp_path):
     assert digest(tmp_path / "w") == digest(run_a)
 
 
+def test_workers_start_when_this_process_has_imported_bpy(tmp_path):
+    """Making a root's missing models_eval/ imports bpy in the parent, which puts Blender's
+    scripts/modules (a pure-Python ``bpy``) on the path that spawned workers inherit; the
+    workers must still import the real module and render."""
+    import shutil
+    root = tmp_path / "root"
+    shutil.copytree(REPO / "assets" / "icbin" / "models", root / "icbin" / "models")
+    r = run_module("datagen.render", "--dataset", "icbin", "--bop-path", str(root), "--renderer", "pyrender",
+                   "--scenes", "2", "--frames-per-scene", "1", "--image-scale", "0.25", "--seed", "5",
+                   "--workers", "2", "--out", str(tmp_path / "out"))
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "made the evaluation models" in r.stderr
+    assert len(list((tmp_path / "out" / "icbin" / "train_pbr").glob("*/scene_gt.json"))) == 2
+
+
 def test_osmesa_fallback_gives_the_same_bytes_as_egl(run_a, tmp_path):
     """OSMesa (with the PyOpenGL that dev.sh keeps apart from pyrender's pin) is a drop-in for
     EGL: the run says which GL it uses and writes exactly the same files."""
