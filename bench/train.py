@@ -20,14 +20,15 @@ count too (``per_dataset``: every object of the dataset; one otherwise). Rows (`
   - ``preset compute step``: as above, measured beside the loop;
   - ``preset training loop``: what ``dltpose.train`` runs per step on that data: the preset's
     training scenes (``val_fraction``), the same InstanceDataset (augmentation, ``min_visib``,
-    frame cache), ImageGroupedSampler (``mix_images``), DataLoader (``workers``), loss tables
+    frame cache, window store filled as from the second epoch on), ImageGroupedSampler
+    (``mix_images``), DataLoader (``workers``), loss tables
     (``dltpose.train.loop._tables``), ``_loss``, finiteness check and Adam step; its
     ``loop_over_compute`` is its samples/s over the compute step's;
   - ``preset data only``: the same DataLoader without the network (the data path's rate).
 
   The JSON's top-level ``loop_over_compute`` is that of the preset's own backbone.
 
-Every row has its own network (and dataset, with a cold frame cache). The rows are timed round-robin,
+Every row has its own network (and dataset). The rows are timed round-robin,
 one step of each in turn, so that they all see the same machine load (with DataLoader ``workers``
 > 0, which would load ahead meanwhile, the loop and data rows are timed alone, one after the
 other); two warm-up rounds are excluded, then ``--steps`` rounds are timed. ``step_s`` is the median
@@ -184,7 +185,8 @@ class LoopData:
         return training_dataset(self.cfg, self.obj_ids, self.train_scenes, train=True)
 
     def batches(self) -> Iterator[dict]:
-        """Training batches, epoch after epoch, from a fresh dataset (cold frame cache)."""
+        """Training batches, epoch after epoch, from a fresh dataset whose window store was filled
+        first, as it is from a training's second epoch (up to ``store_mb``)."""
         from torch.utils.data import DataLoader
 
         from dltpose.learn.samples import ImageGroupedSampler
@@ -192,6 +194,8 @@ class LoopData:
         from dltpose.train.loop import _epoch_seed
         c = self.cfg
         ds = self.dataset()
+        for i in range(len(ds)):
+            ds.window(i)
         sampler = RankSlice(ImageGroupedSampler(ds, shuffle=True, seed=c.seed, images_per_group=c.mix_images), 0, 1)
         kw = dict(batch_size=c.batch_size, num_workers=c.workers, pin_memory=self.device.type == "cuda",
                   persistent_workers=False)

@@ -54,8 +54,8 @@ def _int(default, minimum=1, help="", hashed=True, null=False):
     return Key(default, (int, None) if null else (int,), minimum=minimum, help=help, hashed=hashed)
 
 
-def _float(default, minimum=None, help="", null=False):
-    return Key(default, (float, None) if null else (float,), minimum=minimum, help=help)
+def _float(default, minimum=None, help="", null=False, hashed=True):
+    return Key(default, (float, None) if null else (float,), minimum=minimum, help=help, hashed=hashed)
 
 
 def _str(default, choices=None, help="", hashed=True, null=False):
@@ -144,6 +144,8 @@ SCHEMA: dict[str, Any] = {
         "schedule": _str("plateau", ("plateau", "cosine"), "learning-rate schedule: plateau (patience) or cosine"),
         "seed": _int(0, 0),
         "workers": _int(0, 0, "DataLoader worker processes", hashed=False),
+        "store_mb": _float(2048.0, 0.0, "MiB of decoded crop windows kept per dataset (and worker); the same "
+                           "samples with any value, only faster", hashed=False),
         "nproc_per_node": _int(1, 1, "training processes on this node; > 1 launches torchrun (DistributedDataParallel)"),
     },
     "infer": {

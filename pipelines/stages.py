@@ -197,7 +197,8 @@ def _train_plan(ctx: Context) -> Plan:
     args += ["--crop-size", c["crop_size"], "--input", c["input"], "--head", c["head"], "--batch-size", c["batch_size"], "--epochs", c["epochs"]]
     _optional(args, "--max-steps", c["max_steps"])
     args += ["--lr", c["lr"], "--patience", c["patience"], "--val-fraction", c["val_fraction"],
-             "--min-visib", c["min_visib"], "--mix-images", c["mix_images"], "--workers", c["workers"], "--seed", c["seed"],
+             "--min-visib", c["min_visib"], "--mix-images", c["mix_images"], "--workers", c["workers"], "--store-mb", c["store_mb"],
+             "--seed", c["seed"],
              "--pseudo-symmetries", c["pseudo_symmetries"], "--schedule", c["schedule"], "--device", ctx.cfg["device"]]
     if c["radial_twins"]:
         args.append("--radial-twins")

@@ -147,6 +147,36 @@ def test_depth_augmentations_only_touch_what_they_claim():
     assert noisy[0, 0] == 0.0 and 0 < np.abs(noisy - d).max() < 20
 
 
+def test_depth_edges_against_a_loop_over_neighbours():
+    rng = np.random.default_rng(5)
+    d = rng.uniform(500, 540, (9, 11)).astype(np.float32)
+    d[rng.random(d.shape) < 0.15] = 0.0
+    d[:, 6:] += 60.0
+    H, W = d.shape
+    want = np.zeros(d.shape, dtype=bool)
+    for r in range(H):
+        for c in range(W):
+            if d[r, c] <= 0:
+                continue
+            for rr, cc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
+                n = d[min(max(rr, 0), H - 1), min(max(cc, 0), W - 1)]       # the border repeats
+                want[r, c] |= bool(n <= 0 or abs(n - d[r, c]) > 20.0)
+    assert np.array_equal(aug.depth_edges(d, 20.0), want)
+
+
+def test_normal_values_from_the_bank():
+    bank = aug.normal_bank(4096, seed=3)
+    assert bank.dtype == np.float32 and abs(bank.mean()) < 0.05 and abs(bank.std() - 1) < 0.05
+    assert np.array_equal(bank, aug.normal_bank(4096, seed=3)) and not np.array_equal(bank, aug.normal_bank(4096, 4))
+    a = aug.standard_normal(np.random.default_rng(1), (8, 16), bank)
+    start = int(np.random.default_rng(1).integers(0, 4096 - 128 + 1))
+    assert np.array_equal(a, bank[start:start + 128].reshape(8, 16))
+    a[:] = 0
+    assert bank[start] != 0                                   # a copy, the bank stays
+    big = aug.standard_normal(np.random.default_rng(1), (80, 80), bank)     # longer than the bank
+    assert big.shape == (80, 80) and big.dtype == np.float32 and abs(big.std() - 1) < 0.05
+
+
 def test_colour_adjustments():
     rng = np.random.default_rng(5)
     rgb = rng.uniform(0.1, 0.9, size=(8, 8, 3)).astype(np.float32)
@@ -405,6 +435,57 @@ def test_augmentation_is_reproducible_and_leaves_targets_exact(data):
         assert bool((m <= p["target_mask"]).all())
         for k in ("radial", "nocs"):
             assert torch.equal(s[k], p[k] * m), k
+
+
+def test_window_store_gives_the_same_bytes_within_its_budget(data):
+    """A store of decoded windows changes nothing but speed: with it, with none and with one too
+    small for every window, two augmented epochs give the same bytes; a full store reads no
+    frame after the first epoch."""
+    cfg = dict(p_mask=1.0, p_colour=1.0, p_noise=1.0, p_depth_noise=1.0, p_depth_holes=0.5)
+    none = InstanceDataset(data, "train_pbr", crop_size=S, augment=cfg, seed=1)
+    full = InstanceDataset(data, "train_pbr", crop_size=S, augment=cfg, seed=1, store_mb=64)
+    n = len(none)
+    one = full.window(0).nbytes
+    small = InstanceDataset(data, "train_pbr", crop_size=S, augment=cfg, seed=1, store_mb=2.5 * one / 2 ** 20)
+    for epoch in (0, 1):
+        for ds in (none, full, small):
+            ds.set_epoch(epoch)
+        if epoch == 1:
+            misses = full.cache_stats["misses"]
+        for i in range(n):
+            a = none[i]
+            for other in (full, small):
+                b = other[i]
+                assert all(torch.equal(a[k], b[k]) for k in a), i
+    assert full.cache_stats["misses"] == misses              # epoch 1 came from the store
+    assert full.store_stats["windows"] == n and not full.store_stats["full"]
+    assert small.store_stats["full"] and 1 <= small.store_stats["windows"] < n
+    assert small.store_stats["bytes"] <= small.store_budget
+    assert none.store_stats["windows"] == 0
+    with pytest.raises(DltposeError, match="store_mb"):
+        InstanceDataset(data, "train_pbr", crop_size=S, store_mb=-1)
+
+
+def test_crops_beyond_an_instances_window_read_its_frame(data):
+    """A box wider than the augmenter can make reaches past the stored window: the crop is then
+    taken from the whole frame, and still equals the files read by hand."""
+    ds = InstanceDataset(data, "train_pbr", crop_size=S, store_mb=64)
+    specs = load_object_specs(data)
+    for i in range(0, len(ds), 3):
+        ref = ds.refs[i]
+        tr = Truth(data, ref.scene_id, ref.im_id, ref.gt_id)
+        x0, y0, side = crop_box(tr.mask, 1.2)
+        box = (x0 - side, y0 - 0.5 * side, 2.5 * side)
+        info = crop_indices(box, S, *tr.mask.shape, tr.cam.K)
+        assert ds.window(i).crop(info) is None                # outside the stored window
+        w, u8, f32 = ds._crop(i, info)
+        assert np.array_equal(u8[..., :3], apply_crop(tr.rgb, info))
+        assert np.array_equal(u8[..., 3] > 0, apply_crop(tr.mask, info, fill=False))
+        assert np.array_equal(f32[0], apply_crop(tr.depth, info))
+        radial, tmask = tr.radial_mm(info.src_rows, info.src_cols, specs[ref.obj_id].keypoints, w.R_t, w.t_t_mm)
+        assert np.array_equal(u8[..., 4] > 0, tmask)
+        assert np.allclose(ds.radial_target(ref.scene_id, ref.im_id, ref.gt_id, info),
+                           np.moveaxis(radial, -1, 0) / 100.0, rtol=1e-5, atol=1e-5)
 
 
 def test_default_dataloader_batches_and_grouped_sampler(data):

@@ -13,6 +13,7 @@ drawing each "apply?" coin so that the random stream does not depend on earlier 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields
 
 import cv2
@@ -28,28 +29,47 @@ _LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 def hue_matrix(angle_deg: float) -> np.ndarray:
     """(3, 3) float32 rotation of RGB space by ``angle_deg`` about the grey axis (1, 1, 1)/sqrt(3):
     shifts hue, keeps grey pixels and the channel sum unchanged."""
-    a = np.deg2rad(angle_deg)
-    c, s = np.cos(a), np.sin(a)
-    u = np.full(3, 1.0 / np.sqrt(3.0))
-    ux = np.array([[0, -u[2], u[1]], [u[2], 0, -u[0]], [-u[1], u[0], 0]])
-    return (c * np.eye(3) + s * ux + (1 - c) * np.outer(u, u)).astype(np.float32)
+    return _hue_matrix64(angle_deg).astype(np.float32)
+
+
+def _hue_matrix64(angle_deg: float) -> np.ndarray:
+    # Rodrigues' formula for the unit axis u = (1, 1, 1)/sqrt(3): c I + s [u]x + (1 - c) u u^T.
+    a = math.radians(angle_deg)
+    c, s = math.cos(a), math.sin(a)
+    d, o, r = c + (1 - c) / 3, (1 - c) / 3, s / math.sqrt(3.0)
+    return np.array([[d, o - r, o + r], [o + r, d, o - r], [o - r, o + r, d]])
 
 
 def adjust_colour(rgb: np.ndarray, brightness: float = 1.0, contrast: float = 1.0, saturation: float = 1.0,
                   hue_deg: float = 0.0) -> np.ndarray:
     """Deterministic colour change of (H, W, 3) RGB in [0, 1], clipped to [0, 1]: multiply by
     ``brightness``; blend with the image's mean luma by ``contrast``; blend each pixel with its
-    luma by ``saturation``; rotate hue by ``hue_deg`` (:func:`hue_matrix`). All 1/0 = identity."""
-    x = np.asarray(rgb, dtype=np.float32) * np.float32(brightness)
-    if contrast != 1.0:
-        mean = float((x @ _LUMA).mean())
-        x = mean + np.float32(contrast) * (x - mean)
-    if saturation != 1.0:
-        grey = (x @ _LUMA)[..., None]
-        x = grey + np.float32(saturation) * (x - grey)
+    luma by ``saturation``; rotate hue by ``hue_deg`` (:func:`hue_matrix`). All 1/0 = identity.
+
+    The four steps are linear in the pixel but for the contrast's mean, so they run as one
+    (3, 3) matrix and one offset: ``x' = c b x A + (1 - c) m 1^T A`` with ``m`` the mean luma of
+    ``b x`` and ``A = (s I + (1 - s) L 1^T) H^T`` (L the luma weights, H the hue rotation)."""
+    x = np.asarray(rgb, dtype=np.float32)
+    b, c, s = float(brightness), float(contrast), float(saturation)
+    A = s * np.eye(3) + (1.0 - s) * np.outer(_LUMA.astype(np.float64), np.ones(3))
     if hue_deg != 0.0:
-        x = x @ hue_matrix(hue_deg).T
-    return np.clip(x, 0.0, 1.0).astype(np.float32)
+        A = A @ _hue_matrix64(hue_deg).T
+    offset = np.zeros(3)
+    if c != 1.0:
+        means = cv2.mean(np.ascontiguousarray(x))[:3]              # per channel, float64
+        m = b * float(np.dot(_LUMA.astype(np.float64), means))
+        offset = (1.0 - c) * m * A.sum(axis=0)
+    # One affine map per pixel, dst = T [r, g, b, 1]^T with T = [(c b A)^T | offset].
+    T = np.concatenate([(c * b * A).T, offset[:, None]], axis=1).astype(np.float32)
+    out = cv2.transform(np.ascontiguousarray(x).reshape(-1, 1, 3), T).reshape(x.shape)
+    return _clip01(out)
+
+
+def _clip01(x: np.ndarray) -> np.ndarray:
+    """``x`` clipped to [0, 1] in place (np.clip's dispatch costs more than the work on a crop)."""
+    np.maximum(x, 0.0, out=x)
+    np.minimum(x, 1.0, out=x)
+    return x
 
 
 def colour_jitter(rgb: np.ndarray, rng: np.random.Generator, brightness: float = 0.3, contrast: float = 0.3,
@@ -67,36 +87,65 @@ def gaussian_blur(rgb: np.ndarray, rng: np.random.Generator, max_sigma_px: float
     return cv2.GaussianBlur(np.asarray(rgb, dtype=np.float32), (k, k), sigma, borderType=cv2.BORDER_REFLECT)
 
 
-def pixel_noise(rgb: np.ndarray, rng: np.random.Generator, max_sigma: float = 0.03) -> np.ndarray:
-    """Additive Gaussian noise, sigma drawn uniformly in [0, max_sigma] (RGB units), clipped to [0, 1]."""
+def standard_normal(rng: np.random.Generator, shape: tuple[int, ...], bank: np.ndarray | None = None) -> np.ndarray:
+    """Standard normal float32 values of ``shape``: drawn from ``rng``, or, with ``bank`` (a 1-D
+    float32 array of standard normal values, :func:`normal_bank`), the run of ``bank`` at an
+    offset drawn from ``rng`` (a copy): one draw instead of one per value, which on a crop is
+    most of an augmentation's cost. A run is i.i.d. normal; runs of different samples overlap
+    with probability about run length / bank length."""
+    n = int(np.prod(shape))
+    if bank is None or n > len(bank):
+        return rng.standard_normal(size=shape, dtype=np.float32)
+    start = int(rng.integers(0, len(bank) - n + 1))
+    return bank[start:start + n].reshape(shape).copy()
+
+
+def normal_bank(size: int = 1 << 20, seed: int = 0) -> np.ndarray:
+    """(size,) float32 standard normal values of ``seed``: the bank of :func:`standard_normal`."""
+    return np.random.default_rng([seed, 0x6E6F697365]).standard_normal(size, dtype=np.float32)
+
+
+def pixel_noise(rgb: np.ndarray, rng: np.random.Generator, max_sigma: float = 0.03,
+                bank: np.ndarray | None = None) -> np.ndarray:
+    """Additive Gaussian noise, sigma drawn uniformly in [0, max_sigma] (RGB units), clipped to [0, 1]
+    (normal values from ``rng`` or ``bank``: :func:`standard_normal`)."""
     x = np.asarray(rgb, dtype=np.float32)
-    sigma = float(rng.uniform(0.0, max_sigma))
-    return np.clip(x + rng.normal(0.0, sigma, size=x.shape).astype(np.float32), 0.0, 1.0)
+    sigma = np.float32(rng.uniform(0.0, max_sigma))
+    noise = standard_normal(rng, x.shape, bank)
+    noise *= sigma
+    noise += x
+    return _clip01(noise)
 
 
 # --- depth ----------------------------------------------------------------------------------------
 
 def depth_edges(depth_mm: np.ndarray, jump_mm: float) -> np.ndarray:
-    """(H, W) bool: pixels with depth whose 4-neighbour differs by more than ``jump_mm`` (or has none)."""
+    """(H, W) bool: pixels with depth whose 4-neighbour differs by more than ``jump_mm`` (or has
+    none, i.e. depth 0); beyond the border the edge pixels repeat."""
     d = np.asarray(depth_mm, dtype=np.float32)
-    p = np.pad(d, 1, mode="edge")
-    jump = np.zeros(d.shape, dtype=bool)
-    for n in (p[:-2, 1:-1], p[2:, 1:-1], p[1:-1, :-2], p[1:-1, 2:]):
-        jump |= (np.abs(n - d) > jump_mm) | (n <= 0)
-    return jump & (d > 0)
+    # The largest and smallest of the 3 x 3 cross (the pixel and its 4 neighbours): the pixel
+    # itself adds nothing to "a neighbour differs by more than jump_mm" (jump_mm >= 0), and a
+    # neighbour <= 0 is the smallest of the cross when the pixel has depth.
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    hi = cv2.dilate(d, cross, borderType=cv2.BORDER_REPLICATE)
+    lo = cv2.erode(d, cross, borderType=cv2.BORDER_REPLICATE)
+    return (d > 0) & ((hi - d > jump_mm) | (d - lo > jump_mm) | (lo <= 0))
 
 
 def depth_noise(depth_mm: np.ndarray, rng: np.random.Generator, sigma_mm: float = 1.5,
-                edge_dropout: float = 0.3, edge_jump_mm: float = 20.0) -> np.ndarray:
+                edge_dropout: float = 0.3, edge_jump_mm: float = 20.0, bank: np.ndarray | None = None) -> np.ndarray:
     """Sensor-like depth: Gaussian noise of sigma drawn in [0, sigma_mm] mm on pixels with depth,
     and pixels at depth discontinuities (:func:`depth_edges`) dropped to 0 with probability
-    ``edge_dropout``. Pixels without depth stay 0; results are clamped to >= 0."""
+    ``edge_dropout``. Pixels without depth stay 0; results are clamped to >= 0. Normal values
+    from ``rng`` or ``bank`` (:func:`standard_normal`)."""
     d = np.asarray(depth_mm, dtype=np.float32)
     valid = d > 0
-    sigma = float(rng.uniform(0.0, sigma_mm))
-    noise = rng.normal(0.0, sigma, size=d.shape).astype(np.float32)
-    drop = depth_edges(d, edge_jump_mm) & (rng.random(d.shape) < edge_dropout)
-    out = np.where(valid, np.maximum(d + noise, 0.0), 0.0).astype(np.float32)
+    sigma = np.float32(rng.uniform(0.0, sigma_mm))
+    noise = standard_normal(rng, d.shape, bank)
+    noise *= sigma
+    drop = depth_edges(d, float(edge_jump_mm)) & (rng.random(d.shape, dtype=np.float32) < edge_dropout)
+    noise += d
+    out = np.where(valid, np.maximum(noise, 0.0), 0.0).astype(np.float32)
     out[drop] = 0.0
     return out
 
@@ -200,7 +249,9 @@ class AugmentConfig:
 
 
 class Augmenter:
-    """Applies an :class:`AugmentConfig` (or a dict of its fields) with a caller-given generator."""
+    """Applies an :class:`AugmentConfig` (or a dict of its fields) with a caller-given generator;
+    its pixel and depth noise read their normal values from one fixed bank
+    (:func:`normal_bank`, 4 MiB) at offsets the generator draws."""
 
     def __init__(self, config: AugmentConfig | dict | None = None):
         if config is None:
@@ -208,6 +259,7 @@ class Augmenter:
         elif isinstance(config, dict):
             config = AugmentConfig.from_dict(config)
         self.config = config
+        self.bank = normal_bank()
 
     def box(self, box: tuple[float, float, float], rng: np.random.Generator) -> tuple[float, float, float]:
         """The crop box ``(x0, y0, side)`` px, jittered with probability p_box."""
@@ -230,9 +282,9 @@ class Augmenter:
         if coins[2] < c.p_blur:
             rgb = gaussian_blur(rgb, rng, c.blur_max_sigma_px)
         if coins[3] < c.p_noise:
-            rgb = pixel_noise(rgb, rng, c.noise_max_sigma)
+            rgb = pixel_noise(rgb, rng, c.noise_max_sigma, self.bank)
         if coins[4] < c.p_depth_noise:
-            depth = depth_noise(depth, rng, c.depth_sigma_mm, c.depth_edge_dropout, c.depth_edge_jump_mm)
+            depth = depth_noise(depth, rng, c.depth_sigma_mm, c.depth_edge_dropout, c.depth_edge_jump_mm, self.bank)
         if coins[5] < c.p_depth_holes:
             depth = depth_holes(depth, rng, int(c.depth_max_holes), c.depth_hole_radius_frac)
         return rgb, depth, mask

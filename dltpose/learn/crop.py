@@ -129,12 +129,26 @@ def backproject_crop(depth_crop_mm: np.ndarray, info: CropInfo, K: np.ndarray) -
     ORIGINAL image's ``K`` (3, 3) px, of original pixel (src_cols[j], src_rows[i]) at depth
     ``depth_crop_mm[i, j]`` (planar z, mm); 0 where the depth is 0 or the pixel is outside the image."""
     z = np.asarray(depth_crop_mm, dtype=np.float64) * info.valid
+    return backproject_points(z, info.src_rows[:, None], info.src_cols[None, :], K)
+
+
+def backproject_xyz(depth_mm: np.ndarray, rows: np.ndarray, cols: np.ndarray, K: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, y, z) float64 camera-frame coordinates mm of original pixels (``cols``, ``rows``) at
+    depths ``depth_mm`` (planar z, mm; the three broadcast together, e.g. (P,) each), with the
+    original image's ``K`` (3, 3) px."""
+    z = np.asarray(depth_mm, dtype=np.float64)
     K = np.asarray(K, dtype=np.float64)
-    v = info.src_rows.astype(np.float64)[:, None]
-    u = info.src_cols.astype(np.float64)[None, :]
+    v = np.asarray(rows, dtype=np.float64)
+    u = np.asarray(cols, dtype=np.float64)
     y = (v - K[1, 2]) * z / K[1, 1]
     x = ((u - K[0, 2]) * z - K[0, 1] * y) / K[0, 0]
-    return np.stack([x, y, z], axis=-1)
+    return x, y, z
+
+
+def backproject_points(depth_mm: np.ndarray, rows: np.ndarray, cols: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(..., 3) float64 camera-frame points mm: :func:`backproject_xyz` stacked on the last axis."""
+    return np.stack(backproject_xyz(depth_mm, rows, cols, K), axis=-1)
 
 
 def normalise_depth(depth_mm: np.ndarray, mask: np.ndarray) -> np.ndarray:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 from dltpose.errors import DltposeError
-from dltpose.learn.crop import CropInfo, apply_crop, backproject_crop, normalise_input
+from dltpose.learn.crop import CropInfo, apply_crop, backproject_xyz, normalise_input
 
 INPUT_MODES: dict[str, int] = {"minmax": 4, "xyz": 6}
 #: The encoding of networks whose model card names none (cards written before the field existed).
@@ -52,10 +52,23 @@ def xyz_channels(depth_crop_mm: np.ndarray, mask_crop: np.ndarray, info: CropInf
     out = np.zeros((3, *sel.shape), dtype=np.float32)
     if not sel.any():
         return out
-    pts = backproject_crop(depth_crop_mm, info, K)[sel]                   # (P, 3) mm
-    rel = (pts - np.median(pts, axis=0)) / float(diameter_mm)
-    out[:, sel] = np.clip(rel, -XYZ_CLIP, XYZ_CLIP).T.astype(np.float32)
+    rows, cols = np.nonzero(sel)
+    xyz = backproject_xyz(np.asarray(depth_crop_mm)[rows, cols], info.src_rows[rows], info.src_cols[cols], K)
+    for c, a in enumerate(xyz):
+        rel = (a - _median(a)) / float(diameter_mm)
+        np.maximum(rel, -XYZ_CLIP, out=rel)
+        np.minimum(rel, XYZ_CLIP, out=rel)
+        out[c, rows, cols] = rel
     return out
+
+
+def _median(a: np.ndarray) -> float:
+    """The median of a non-empty 1-D array, as np.median gives it (the mean of the two middle
+    values for an even count), by one partition."""
+    n = len(a)
+    lo, hi = (n - 1) // 2, n // 2
+    part = np.partition(a, [lo, hi])
+    return 0.5 * (part[lo] + part[hi])
 
 
 def encode_crop(rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray, info: CropInfo, K: np.ndarray,
@@ -63,10 +76,14 @@ def encode_crop(rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray, info: C
     """The network input (C, S, S) float32 of cropped arrays: ``rgb`` (S, S, 3) float in [0, 1],
     ``depth_mm`` (S, S) mm (0 = no measurement), ``mask`` (S, S) bool, sampled by ``info`` from an
     image with intrinsics ``K`` (3, 3) px; C = :func:`input_channels` (``mode``)."""
-    base = normalise_input(rgb, depth_mm, mask)
     if check_input_mode(mode) == "minmax":
-        return base
-    return np.concatenate([base[:3], xyz_channels(depth_mm, mask, info, K, diameter_mm)], axis=0)
+        return normalise_input(rgb, depth_mm, mask)
+    m = np.asarray(mask, dtype=bool)
+    out = np.empty((6, *m.shape), dtype=np.float32)
+    np.clip(np.moveaxis(np.asarray(rgb, dtype=np.float32), -1, 0), 0.0, 1.0, out=out[:3])
+    out[:3] *= m[None]
+    out[3:] = xyz_channels(depth_mm, m, info, K, diameter_mm)
+    return out
 
 
 def encode_image(rgb_uint8: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray, info: CropInfo, K: np.ndarray,

@@ -30,6 +30,13 @@ of DataLoader workers and order; call :meth:`InstanceDataset.set_epoch` before e
 ``persistent_workers=False``, the default, so that workers see the new epoch). Decoding a frame
 (the EXR mostly) is the slow part: a small per-process LRU keeps the last ``cache_frames`` frames,
 and :class:`ImageGroupedSampler` yields indices grouped by image so that consecutive samples hit it.
+
+Every crop of an instance reads one *window* of its frame: the native-resolution rectangle that
+holds every box the augmenter's box jitter can give (the unaugmented box alone without
+augmentation). A window holds the pixels that do not change from epoch to epoch: RGB, input
+depth, the visible mask and the targets of the target pose (:class:`Window`). A crop is two
+nearest-neighbour gathers from its window, so a dataset with a window store (``store_mb``) decodes
+each frame and computes each instance's targets once, and returns the same bytes as one without.
 """
 from __future__ import annotations
 
@@ -53,7 +60,7 @@ from dltpose.bop.models_info import ModelInfo, load_models_info
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
 from dltpose.datasets.symmetry_check import check_symmetries
 from dltpose.geometry.canonical_pose import SymmetryGroupError, symmetry_group, target_pose
-from dltpose.learn.crop import CropInfo, apply_crop, backproject_crop, crop_box, crop_indices
+from dltpose.learn.crop import CropInfo, backproject_points, crop_box, crop_indices
 from dltpose.learn.inputs import LEGACY_INPUT, check_input_mode, encode_crop
 from dltpose.errors import BopFormatError, DatasetNotFoundError, DltposeError
 from dltpose.geometry.keypoints import load_keypoints
@@ -261,6 +268,58 @@ def load_frame(scene: Path, im_id: int, depth_scale: float) -> Frame:
     return Frame(rgb, depth, g)
 
 
+# --- windows --------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Window:
+    """The pixels of one instance that its crops read: rows ``r0 .. r0 + h`` and columns
+    ``c0 .. c0 + w`` of a frame of ``frame_hw`` (H, W) px, at native resolution.
+
+    ``u8`` (h, w, 5) uint8: R, G, B, the visible mask (the EXR instance channel == gt_id + 1) and
+    the target base mask (visible AND EXR depth > 0); ``f32`` (1 + N_k + 3, h, w) float32: the
+    input depth (mm, from the depth PNG), the radial map (mm, stored keypoint order) and the NOCS
+    map of the target pose ``R_t``, ``t_t_mm`` (model -> camera), both 0 off the target base;
+    ``box``: the instance's unaugmented crop box ``(x0, y0, side)`` in frame px."""
+    r0: int
+    c0: int
+    frame_hw: tuple[int, int]
+    box: tuple[float, float, float]
+    u8: np.ndarray
+    f32: np.ndarray
+    R_t: np.ndarray
+    t_t_mm: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.u8.nbytes + self.f32.nbytes)
+
+    def crop(self, info: CropInfo) -> tuple[np.ndarray, np.ndarray] | None:
+        """(``u8``, ``f32``) sampled by ``info`` (S x S of the frame): (S, S, 5) and
+        (1 + N_k + 3, S, S), 0 where the crop leaves the frame; None when the crop reads a frame
+        pixel outside this window."""
+        h, w = self.u8.shape[:2]
+        rows, cols = info.src_rows - self.r0, info.src_cols - self.c0
+        vr, vc = info.src_rows >= 0, info.src_cols >= 0
+        if ((rows[vr] < 0) | (rows[vr] >= h)).any() or ((cols[vc] < 0) | (cols[vc] >= w)).any():
+            return None
+        rows, cols = np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)
+        u8 = self.u8.take(rows, axis=0).take(cols, axis=1)
+        f32 = self.f32.take(rows, axis=1).take(cols, axis=2)
+        if not (vr.all() and vc.all()):
+            outside = ~(vr[:, None] & vc[None, :])
+            u8[outside] = 0
+            f32[:, outside] = 0
+        return u8, f32
+
+
+def window_reach(augment: AugmentConfig | None) -> float:
+    """Half the side, in box sides, of the square around a box's centre that holds every box
+    :meth:`dltpose.learn.augment.Augmenter.box` can make of it (0.5: the box itself)."""
+    if augment is None:
+        return 0.5
+    return float(augment.box_shift) + 0.5 * (1.0 + float(augment.box_scale))
+
+
 # --- dataset --------------------------------------------------------------------------------------
 
 class InstanceDataset(Dataset):
@@ -289,7 +348,7 @@ class InstanceDataset(Dataset):
                  crop_size: int = 128, pad: float = 1.2, min_visib: float = 0.1,
                  augment: AugmentConfig | dict | None = None, seed: int = 0,
                  keypoints_dir: str | Path | None = None, scene_ids: Sequence[int] | None = None,
-                 cache_frames: int = 4, input_mode: str = LEGACY_INPUT):
+                 cache_frames: int = 4, input_mode: str = LEGACY_INPUT, store_mb: float = 0.0):
         self.dataset_dir = Path(dataset_dir)
         self.split = split
         self.split_dir = self.dataset_dir / split
@@ -314,6 +373,12 @@ class InstanceDataset(Dataset):
         self.cache_frames = int(cache_frames)
         self._cache: OrderedDict[tuple[int, int], Frame] = OrderedDict()
         self.cache_stats = {"hits": 0, "misses": 0}
+        if not float(store_mb) >= 0:
+            raise DltposeError(f"store_mb must be >= 0, got {store_mb}")
+        self._reach = window_reach(None if self.augmenter is None else self.augmenter.config)
+        self.store_budget = int(float(store_mb) * 2 ** 20)
+        self._store: dict[int, Window] = {}
+        self.store_stats = {"windows": 0, "bytes": 0, "full": False}
 
     def _same_as_rendered(self, spec: ObjectSpec) -> bool:
         """True when ``spec``'s keypoints are those of DIR/DATASET/keypoints (what the EXR holds)."""
@@ -353,28 +418,6 @@ class InstanceDataset(Dataset):
                 self._cache.popitem(last=False)
         return f
 
-    def _targets_mm(self, f: Frame, ref: InstanceRef, info: CropInfo, tmask: np.ndarray, K: np.ndarray,
-                    R: np.ndarray, t: np.ndarray, recorded: bool) -> tuple[np.ndarray, np.ndarray]:
-        """(S, S, N_k) float32 radial map mm in the stored keypoint order and (S, S, 3) NOCS, both
-        0 off ``tmask``, for the target pose (R, t mm). Read from the EXR when it holds exactly
-        these (``recorded``: the target pose is the recorded one, and the rendered keypoints),
-        else recomputed from its depth."""
-        spec = self.specs[ref.obj_id]
-        S = info.size
-        if self._from_exr[ref.obj_id] and recorded:
-            if f.gt.radial_mm.shape[2] != len(spec.keypoints):
-                exr = layout.gt_exr_path(layout.scene_dir(self.split_dir, ref.scene_id), ref.im_id)
-                raise BopFormatError(exr, "channels 'radial.*'", f"{f.gt.radial_mm.shape[2]} channels, but "
-                                     f"object {ref.obj_id} has {len(spec.keypoints)} keypoints")
-            return (apply_crop(f.gt.radial_mm, info) * tmask[..., None],
-                    apply_crop(f.gt.nocs, info) * tmask[..., None])
-        radial = np.zeros((S, S, len(spec.keypoints)), dtype=np.float32)
-        nocs = np.zeros((S, S, 3), dtype=np.float32)
-        pts = gtmaps.camera_to_object(backproject_crop(apply_crop(f.gt.depth_mm, info), info, K)[tmask], R, t)
-        radial[tmask] = gtmaps.radial_distances(pts, spec.keypoints)
-        nocs[tmask] = gtmaps.nocs(pts, spec.info)
-        return radial, nocs
-
     def _visible(self, f: Frame, ref: InstanceRef) -> np.ndarray:
         """(H, W) bool: the instance's visible pixels in the EXR (what mask_visib holds)."""
         visib = f.gt.instance == ref.gt_id + 1
@@ -384,18 +427,75 @@ class InstanceDataset(Dataset):
                                  f"{ref.gt_id + 1}), but scene_gt_info.json gives it visib_fract {ref.visib_fract}")
         return visib
 
-    def _targets(self, index: int, f: Frame, info: CropInfo, visib: np.ndarray):
-        """The dense targets of sample ``index`` on crop ``info``: (target mask (S, S) bool,
-        radial (S, S, N_k) mm, NOCS (S, S, 3), and the target pose R_t, t_t). One code path for
-        training and for :meth:`radial_target`."""
+    def window(self, index: int, whole_frame: bool = False) -> Window:
+        """The :class:`Window` of sample ``index``: from the store, or built from its frame (and
+        stored while the store's budget lasts). ``whole_frame``: the whole frame (any crop of it;
+        never stored)."""
+        if not whole_frame:
+            w = self._store.get(index)
+            if w is not None:
+                return w
+        w = self._build_window(index, whole_frame)
+        if not whole_frame and self.store_budget > 0 and not self.store_stats["full"]:
+            if self.store_stats["bytes"] + w.nbytes <= self.store_budget:
+                self._store[index] = w
+                self.store_stats["windows"] += 1
+                self.store_stats["bytes"] += w.nbytes
+            else:
+                self.store_stats["full"] = True
+        return w
+
+    def _build_window(self, index: int, whole_frame: bool) -> Window:
         ref = self.refs[index]
+        f = self.frame(ref.scene_id, ref.im_id)
         K = self._cameras[(ref.scene_id, ref.im_id)][0]
-        tmask = apply_crop(visib, info, fill=False) & (apply_crop(f.gt.depth_mm, info) > 0)
+        visib = self._visible(f, ref)
+        H, W = visib.shape
+        box = crop_box(visib, self.pad)
+        if whole_frame:
+            r0, r1, c0, c1 = 0, H, 0, W
+        else:
+            # One pixel beyond the reach on each side absorbs the floor() of crop_indices.
+            half = self._reach * box[2]
+            cx, cy = box[0] + 0.5 * box[2], box[1] + 0.5 * box[2]
+            c0, c1 = max(0, int(np.floor(cx - half)) - 1), min(W, int(np.floor(cx + half)) + 2)
+            r0, r1 = max(0, int(np.floor(cy - half)) - 1), min(H, int(np.floor(cy + half)) + 2)
+        win = (slice(r0, r1), slice(c0, c1))
+        vis, gt_depth = visib[win], f.gt.depth_mm[win]
+        base = vis & (gt_depth > 0)
+        spec = self.specs[ref.obj_id]
         R, t = self._R[index], self._t[index]
-        R_t, t_t = self.specs[ref.obj_id].target_pose(R, t)
+        R_t, t_t = spec.target_pose(R, t)
+        nk = len(spec.keypoints)
+        f32 = np.zeros((4 + nk, r1 - r0, c1 - c0), dtype=np.float32)
+        f32[0] = f.depth_mm[win]
         recorded = bool(np.array_equal(R_t, R) and np.array_equal(t_t, t))
-        radial, nocs = self._targets_mm(f, ref, info, tmask, K, R_t, t_t, recorded)
-        return tmask, radial, nocs, R_t, t_t
+        if self._from_exr[ref.obj_id] and recorded:
+            if f.gt.radial_mm.shape[2] != nk:
+                exr = layout.gt_exr_path(layout.scene_dir(self.split_dir, ref.scene_id), ref.im_id)
+                raise BopFormatError(exr, "channels 'radial.*'", f"{f.gt.radial_mm.shape[2]} channels, but "
+                                     f"object {ref.obj_id} has {nk} keypoints")
+            f32[1:1 + nk] = np.moveaxis(f.gt.radial_mm[win], -1, 0) * base
+            f32[1 + nk:] = np.moveaxis(f.gt.nocs[win], -1, 0) * base
+        else:
+            rows, cols = np.nonzero(base)
+            pts = gtmaps.camera_to_object(backproject_points(gt_depth[rows, cols], rows + r0, cols + c0, K), R_t, t_t)
+            f32[1:1 + nk, rows, cols] = gtmaps.radial_distances(pts, spec.keypoints).T
+            f32[1 + nk:, rows, cols] = gtmaps.nocs(pts, spec.info).T
+        u8 = np.empty((r1 - r0, c1 - c0, 5), dtype=np.uint8)
+        u8[..., :3] = f.rgb[win]
+        u8[..., 3], u8[..., 4] = vis, base
+        return Window(r0, c0, (H, W), box, u8, f32, R_t, t_t)
+
+    def _crop(self, index: int, info: CropInfo, w: Window | None = None) -> tuple[Window, np.ndarray, np.ndarray]:
+        """(the window, its u8 and f32 crops by ``info``): see :meth:`Window.crop`. ``w``: the
+        sample's window when the caller has it."""
+        w = self.window(index) if w is None else w
+        got = w.crop(info)
+        if got is None:                    # a box beyond the window's reach (not one the augmenter makes)
+            w = self.window(index, whole_frame=True)
+            got = w.crop(info)
+        return w, got[0], got[1]
 
     def radial_target(self, scene_id: int, im_id: int, gt_id: int, info: CropInfo) -> np.ndarray:
         """(N_k, S, S) float32 radial target in dm of instance ``gt_id`` on the crop ``info``, exactly
@@ -403,58 +503,52 @@ class InstanceDataset(Dataset):
         target mask: the oracle network of ``dltpose.infer --oracle-radial``. An instance this
         dataset does not index (another object, or below ``min_visib``) raises KeyError."""
         index = self._by_key[(int(scene_id), int(im_id), int(gt_id))]
-        ref = self.refs[index]
-        f = self.frame(ref.scene_id, ref.im_id)
-        _, radial, _, _, _ = self._targets(index, f, info, self._visible(f, ref))
-        return np.ascontiguousarray(np.moveaxis(radial, -1, 0), dtype=np.float32) / np.float32(RADIAL_UNIT_MM)
+        _, _, f32 = self._crop(index, info)
+        return f32[1:1 + self.num_keypoints] / np.float32(RADIAL_UNIT_MM)
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         ref = self.refs[index]
-        f = self.frame(ref.scene_id, ref.im_id)
         K = self._cameras[(ref.scene_id, ref.im_id)][0]
         R, t = self._R[index], self._t[index]
-        H, W = f.rgb.shape[:2]
-        visib = self._visible(f, ref)
-        box = crop_box(visib, self.pad)
+        w = self.window(index)
+        box = w.box
         rng = None
         if self.augmenter is not None:
             rng = np.random.default_rng([self.seed, self.epoch, int(index)])
             box = self.augmenter.box(box, rng)
-        info = crop_indices(box, self.crop_size, H, W, K)
-
-        rgb = apply_crop(f.rgb, info).astype(np.float32) / np.float32(255.0)
-        depth = apply_crop(f.depth_mm, info)
-        in_mask = apply_crop(visib, info, fill=False)
-        tmask, radial, nocs, R_t, t_t = self._targets(index, f, info, visib)
+        info = crop_indices(box, self.crop_size, *w.frame_hw, K)
+        w, u8, f32 = self._crop(index, info, w)
+        R_t, t_t = w.R_t, w.t_t_mm
+        nk = self.num_keypoints
+        rgb = u8[..., :3].astype(np.float32) / np.float32(255.0)
+        in_mask = u8[..., 3] > 0
+        depth = f32[0]
         if rng is not None:
             rgb, depth, in_mask = self.augmenter(rgb, depth, in_mask, rng)
         # The loss applies where inference uses the prediction: inside the mask the network is
         # given, with depth (an eroded mask or a depth hole takes its pixels out of both).
-        tmask = tmask & in_mask & (depth > 0)
-        radial, nocs = radial * tmask[..., None], nocs * tmask[..., None]
-
-        def chw(a: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(np.ascontiguousarray(np.moveaxis(a, -1, 0), dtype=np.float32))
-
-        def i64(v) -> torch.Tensor:
-            return torch.tensor(int(v), dtype=torch.int64)
-
+        tmask = (u8[..., 4] > 0) & in_mask & (depth > 0)
+        maps = f32[1:]                                   # radial mm and NOCS, (N_k + 3, S, S)
+        maps *= tmask
+        maps[:nk] /= np.float32(RADIAL_UNIT_MM)
+        # One tensor of the six ids and 0-d views of it: one allocation instead of six.
+        ids = torch.from_numpy(np.array([ref.obj_id, self.obj_ids.index(ref.obj_id), index, ref.scene_id, ref.im_id,
+                                         ref.gt_id], dtype=np.int64))
+        poses = torch.from_numpy(np.concatenate([R.ravel(), t, R_t.ravel(), t_t, K.ravel(), info.K_crop.ravel()]
+                                                ).astype(np.float32))
+        maps_t = torch.from_numpy(maps)
         return {
             "input": torch.from_numpy(encode_crop(rgb, depth, in_mask, info, K, self.specs[ref.obj_id].info.diameter_mm,
                                                   self.input_mode)),
             "mask": torch.from_numpy(in_mask[None].astype(np.float32)),
-            "depth_mm": torch.from_numpy(np.asarray(depth, dtype=np.float32)[None].copy()),
+            "depth_mm": torch.from_numpy(np.array(depth, dtype=np.float32)[None]),
             "target_mask": torch.from_numpy(tmask[None].astype(np.float32)),
-            "radial": chw(radial / np.float32(RADIAL_UNIT_MM)),
-            "nocs": chw(nocs),
-            "obj_id": i64(ref.obj_id), "obj_index": i64(self.obj_ids.index(ref.obj_id)), "index": i64(index),
-            "scene_id": i64(ref.scene_id), "im_id": i64(ref.im_id), "gt_id": i64(ref.gt_id),
-            "K": torch.from_numpy(K.astype(np.float32)),
-            "K_crop": torch.from_numpy(info.K_crop.astype(np.float32)),
+            "radial": maps_t[:nk], "nocs": maps_t[nk:],
+            "obj_id": ids[0], "obj_index": ids[1], "index": ids[2], "scene_id": ids[3], "im_id": ids[4], "gt_id": ids[5],
+            "K": poses[24:33].view(3, 3), "K_crop": poses[33:42].view(3, 3),
             "src_rows": torch.from_numpy(info.src_rows.copy()), "src_cols": torch.from_numpy(info.src_cols.copy()),
-            "R_gt": torch.from_numpy(R.astype(np.float32)), "t_gt_mm": torch.from_numpy(t.astype(np.float32)),
-            "R_target": torch.from_numpy(R_t.astype(np.float32)),
-            "t_target_mm": torch.from_numpy(t_t.astype(np.float32)),
+            "R_gt": poses[0:9].view(3, 3), "t_gt_mm": poses[9:12],
+            "R_target": poses[12:21].view(3, 3), "t_target_mm": poses[21:24],
         }
 
 

@@ -92,6 +92,10 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
                     help="record a learning-curve point every SAMPLES training samples (and one at 0): the weights "
                          "and the validation crops' radial error and DLT surface error, in RUN/models/NAME/curve.json "
                          "(score its points through the pose stage with python -m dltpose.analysis --run RUN --curve)")
+    ap.add_argument("--store-mb", type=float, default=2048.0, metavar="MIB",
+                    help="keep up to MIB MiB of decoded crop windows with their targets in memory per dataset (and "
+                         "per DataLoader worker), so that each frame is decoded and each target computed once; the "
+                         "samples are the same bytes with any value (0: decode every time; default 2048)")
     add_device_argument(ap)
     ap.add_argument("--out", default="runs/dltpose", help="run folder (default runs/dltpose)")
     ap.add_argument("--resume", action="store_true", help="continue from each model's last.pt")
@@ -103,6 +107,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
         ap.error("--epochs, --batch-size and --mix-images must be >= 1 and --crop-size a positive multiple of 32")
     if not 0.0 <= a.val_fraction < 1.0:
         ap.error(f"--val-fraction must be in [0, 1), got {a.val_fraction}")
+    if not a.store_mb >= 0:
+        ap.error(f"--store-mb must be >= 0 MiB, got {a.store_mb}")
     if a.curve_every is not None and a.curve_every < 1:
         ap.error(f"--curve-every must be >= 1 samples, got {a.curve_every}")
     if a.head == "offsets" and a.input != "xyz":
@@ -119,7 +125,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
                       backbone=a.backbone, decoder_width=a.decoder_width, min_visib=a.min_visib, mix_images=a.mix_images, epochs=a.epochs, batch_size=a.batch_size, crop_size=a.crop_size, input=a.input, head=a.head, lr=a.lr,
                       patience=a.patience, val_fraction=a.val_fraction, workers=a.workers, seed=a.seed,
                       max_steps=a.max_steps, pretrained=a.pretrained, pseudo_symmetries=a.pseudo_symmetries, radial_twins=a.radial_twins, schedule=a.schedule,
-                      weights=list(a.weights), symmetric_weights=list(a.symmetric_weights), augment=not a.no_augment, curve_every=a.curve_every, check_files=not a.skip_file_check,
+                      weights=list(a.weights), symmetric_weights=list(a.symmetric_weights), augment=not a.no_augment, curve_every=a.curve_every, check_files=not a.skip_file_check, store_mb=a.store_mb,
                       device=a.device, out=a.out)
     return cfg, a.resume
 

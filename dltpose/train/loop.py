@@ -66,6 +66,7 @@ class TrainConfig:
     mix_images: int = 8                       # a batch mixes the instances of this many images
     check_files: bool = True                  # read every frame's file structure before training
     curve_every: int | None = None            # a learning-curve point every this many samples (dltpose.train.curve)
+    store_mb: float = 2048.0                  # per dataset: windows kept decoded (dltpose.learn.samples; bytes unchanged)
     device: str = "auto"
     out: str = "runs/dltpose"
 
@@ -82,11 +83,13 @@ def split_scenes(split_dir: Path, val_fraction: float) -> tuple[list[int], list[
 
 def training_dataset(cfg: TrainConfig, obj_ids: list[int], scene_ids: list[int], train: bool) -> InstanceDataset:
     """The InstanceDataset of ``scene_ids`` as training reads it: with ``train``, augmented (when
-    ``cfg.augment``) with a frame cache that holds a batch's images; else the validation crops."""
+    ``cfg.augment``) with a frame cache that holds a batch's images; else the validation crops.
+    Either keeps up to ``cfg.store_mb`` MiB of decoded windows (the same bytes, read once)."""
     extra = dict(augment=AugmentConfig() if cfg.augment else None, cache_frames=max(4, cfg.mix_images)) if train \
         else dict(augment=None)
     return InstanceDataset(Path(cfg.data) / cfg.dataset, cfg.split, obj_ids, crop_size=cfg.crop_size,
-                           min_visib=cfg.min_visib, seed=cfg.seed, scene_ids=scene_ids, input_mode=cfg.input, **extra)
+                           min_visib=cfg.min_visib, seed=cfg.seed, scene_ids=scene_ids, input_mode=cfg.input,
+                           store_mb=cfg.store_mb, **extra)
 
 
 def _epoch_seed(seed: int, epoch: int) -> int:
