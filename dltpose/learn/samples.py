@@ -276,7 +276,7 @@ class Window:
     ``c0 .. c0 + w`` of a frame of ``frame_hw`` (H, W) px, at native resolution.
 
     ``u8`` (h, w, 5) uint8: R, G, B, the visible mask (the EXR instance channel == gt_id + 1) and
-    the target base mask (visible AND EXR depth > 0); ``f32`` (1 + N_k + 3, h, w) float32: the
+    the target base mask (visible AND EXR depth > 0); ``f32`` (h, w, 1 + N_k + 3) float32: the
     input depth (mm, from the depth PNG), the radial map (mm, stored keypoint order) and the NOCS
     map of the target pose ``R_t``, ``t_t_mm`` (model -> camera), both 0 off the target base;
     ``box``: the instance's unaugmented crop box ``(x0, y0, side)`` in frame px."""
@@ -295,7 +295,7 @@ class Window:
 
     def crop(self, info: CropInfo) -> tuple[np.ndarray, np.ndarray] | None:
         """(``u8``, ``f32``) sampled by ``info`` (S x S of the frame): (S, S, 5) and
-        (1 + N_k + 3, S, S), 0 where the crop leaves the frame; None when the crop reads a frame
+        (S, S, 1 + N_k + 3), 0 where the crop leaves the frame; None when the crop reads a frame
         pixel outside this window."""
         h, w = self.u8.shape[:2]
         rows, cols = info.src_rows - self.r0, info.src_cols - self.c0
@@ -303,12 +303,13 @@ class Window:
         if ((rows[vr] < 0) | (rows[vr] >= h)).any() or ((cols[vc] < 0) | (cols[vc] >= w)).any():
             return None
         rows, cols = np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)
+        # Channel-last: each gathered pixel is one contiguous run (twice as fast as channel-first).
         u8 = self.u8.take(rows, axis=0).take(cols, axis=1)
-        f32 = self.f32.take(rows, axis=1).take(cols, axis=2)
+        f32 = self.f32.take(rows, axis=0).take(cols, axis=1)
         if not (vr.all() and vc.all()):
             outside = ~(vr[:, None] & vc[None, :])
             u8[outside] = 0
-            f32[:, outside] = 0
+            f32[outside] = 0
         return u8, f32
 
 
@@ -467,21 +468,21 @@ class InstanceDataset(Dataset):
         R, t = self._R[index], self._t[index]
         R_t, t_t = spec.target_pose(R, t)
         nk = len(spec.keypoints)
-        f32 = np.zeros((4 + nk, r1 - r0, c1 - c0), dtype=np.float32)
-        f32[0] = f.depth_mm[win]
+        f32 = np.zeros((r1 - r0, c1 - c0, 4 + nk), dtype=np.float32)
+        f32[..., 0] = f.depth_mm[win]
         recorded = bool(np.array_equal(R_t, R) and np.array_equal(t_t, t))
         if self._from_exr[ref.obj_id] and recorded:
             if f.gt.radial_mm.shape[2] != nk:
                 exr = layout.gt_exr_path(layout.scene_dir(self.split_dir, ref.scene_id), ref.im_id)
                 raise BopFormatError(exr, "channels 'radial.*'", f"{f.gt.radial_mm.shape[2]} channels, but "
                                      f"object {ref.obj_id} has {nk} keypoints")
-            f32[1:1 + nk] = np.moveaxis(f.gt.radial_mm[win], -1, 0) * base
-            f32[1 + nk:] = np.moveaxis(f.gt.nocs[win], -1, 0) * base
+            f32[..., 1:1 + nk] = f.gt.radial_mm[win] * base[..., None]
+            f32[..., 1 + nk:] = f.gt.nocs[win] * base[..., None]
         else:
             rows, cols = np.nonzero(base)
             pts = gtmaps.camera_to_object(backproject_points(gt_depth[rows, cols], rows + r0, cols + c0, K), R_t, t_t)
-            f32[1:1 + nk, rows, cols] = gtmaps.radial_distances(pts, spec.keypoints).T
-            f32[1 + nk:, rows, cols] = gtmaps.nocs(pts, spec.info).T
+            f32[rows, cols, 1:1 + nk] = gtmaps.radial_distances(pts, spec.keypoints)
+            f32[rows, cols, 1 + nk:] = gtmaps.nocs(pts, spec.info)
         u8 = np.empty((r1 - r0, c1 - c0, 5), dtype=np.uint8)
         u8[..., :3] = f.rgb[win]
         u8[..., 3], u8[..., 4] = vis, base
@@ -504,7 +505,8 @@ class InstanceDataset(Dataset):
         dataset does not index (another object, or below ``min_visib``) raises KeyError."""
         index = self._by_key[(int(scene_id), int(im_id), int(gt_id))]
         _, _, f32 = self._crop(index, info)
-        return f32[1:1 + self.num_keypoints] / np.float32(RADIAL_UNIT_MM)
+        radial = np.moveaxis(f32[..., 1:1 + self.num_keypoints], -1, 0)
+        return np.ascontiguousarray(radial) / np.float32(RADIAL_UNIT_MM)
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         ref = self.refs[index]
@@ -522,21 +524,21 @@ class InstanceDataset(Dataset):
         nk = self.num_keypoints
         rgb = u8[..., :3].astype(np.float32) / np.float32(255.0)
         in_mask = u8[..., 3] > 0
-        depth = f32[0]
+        depth = f32[..., 0]
         if rng is not None:
             rgb, depth, in_mask = self.augmenter(rgb, depth, in_mask, rng)
         # The loss applies where inference uses the prediction: inside the mask the network is
         # given, with depth (an eroded mask or a depth hole takes its pixels out of both).
         tmask = (u8[..., 4] > 0) & in_mask & (depth > 0)
-        maps = f32[1:]                                   # radial mm and NOCS, (N_k + 3, S, S)
-        maps *= tmask
-        maps[:nk] /= np.float32(RADIAL_UNIT_MM)
+        maps = f32[..., 1:]                              # radial mm and NOCS, (S, S, N_k + 3)
+        maps *= tmask[..., None]
+        maps[..., :nk] /= np.float32(RADIAL_UNIT_MM)
         # One tensor of the six ids and 0-d views of it: one allocation instead of six.
         ids = torch.from_numpy(np.array([ref.obj_id, self.obj_ids.index(ref.obj_id), index, ref.scene_id, ref.im_id,
                                          ref.gt_id], dtype=np.int64))
         poses = torch.from_numpy(np.concatenate([R.ravel(), t, R_t.ravel(), t_t, K.ravel(), info.K_crop.ravel()]
                                                 ).astype(np.float32))
-        maps_t = torch.from_numpy(maps)
+        maps_t = torch.from_numpy(maps).permute(2, 0, 1)  # (N_k + 3, S, S) views; collate copies
         return {
             "input": torch.from_numpy(encode_crop(rgb, depth, in_mask, info, K, self.specs[ref.obj_id].info.diameter_mm,
                                                   self.input_mode)),
