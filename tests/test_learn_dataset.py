@@ -481,7 +481,7 @@ def test_crops_beyond_an_instances_window_read_its_frame(data):
         w, u8, f32 = ds._crop(i, info)
         assert np.array_equal(u8[..., :3], apply_crop(tr.rgb, info))
         assert np.array_equal(u8[..., 3] > 0, apply_crop(tr.mask, info, fill=False))
-        assert np.array_equal(f32[0], apply_crop(tr.depth, info))
+        assert np.array_equal(f32[..., 0], apply_crop(tr.depth, info))
         radial, tmask = tr.radial_mm(info.src_rows, info.src_cols, specs[ref.obj_id].keypoints, w.R_t, w.t_t_mm)
         assert np.array_equal(u8[..., 4] > 0, tmask)
         assert np.allclose(ds.radial_target(ref.scene_id, ref.im_id, ref.gt_id, info),
