@@ -62,6 +62,7 @@ train:
   lr: 0.001
   val_fraction: 0.025       # 2 of the 80 scenes validate
   workers: 0                # a loader process takes its CPU from the network on 2 cores (bench.train)
+  store_mb: 6144            # the decoded windows of all ~29,000 training instances (~180 KB each at 320x240)
   seed: 0
 
 infer:

@@ -364,6 +364,8 @@ class InstanceDataset(Dataset):
             raise DltposeError(f"every object needs the same number of keypoints for batching, got "
                                f"{ {o: len(s.keypoints) for o, s in self.specs.items()} }")
         self.num_keypoints = nk.pop()
+        # Per channel of a window's f32 crop: input depth, radial mm -> dm, NOCS.
+        self._divisors = np.array([1.0] + [RADIAL_UNIT_MM] * self.num_keypoints + [1.0] * 3, dtype=np.float32)
         self._from_exr = {o: self._same_as_rendered(s) for o, s in self.specs.items()}
         idx = _scan_split(self.dataset_dir, split, self.obj_ids, float(min_visib), scene_ids)
         if not idx.refs:
@@ -524,15 +526,17 @@ class InstanceDataset(Dataset):
         nk = self.num_keypoints
         rgb = u8[..., :3].astype(np.float32) / np.float32(255.0)
         in_mask = u8[..., 3] > 0
-        depth = f32[..., 0]
+        depth = f32[..., 0].copy()
         if rng is not None:
             rgb, depth, in_mask = self.augmenter(rgb, depth, in_mask, rng)
         # The loss applies where inference uses the prediction: inside the mask the network is
         # given, with depth (an eroded mask or a depth hole takes its pixels out of both).
         tmask = (u8[..., 4] > 0) & in_mask & (depth > 0)
-        maps = f32[..., 1:]                              # radial mm and NOCS, (S, S, N_k + 3)
-        maps *= tmask[..., None]
-        maps[..., :nk] /= np.float32(RADIAL_UNIT_MM)
+        # Whole-array ops on the contiguous crop (channel 0, the input depth, is copied above):
+        # the maps are 0 off the target mask and the radial channels in dm.
+        f32 *= tmask[..., None]
+        f32 /= self._divisors
+        maps = f32[..., 1:]                              # radial dm and NOCS, (S, S, N_k + 3)
         # One tensor of the six ids and 0-d views of it: one allocation instead of six.
         ids = torch.from_numpy(np.array([ref.obj_id, self.obj_ids.index(ref.obj_id), index, ref.scene_id, ref.im_id,
                                          ref.gt_id], dtype=np.int64))
