@@ -75,8 +75,8 @@ def _clip01(x: np.ndarray) -> np.ndarray:
 def colour_jitter(rgb: np.ndarray, rng: np.random.Generator, brightness: float = 0.3, contrast: float = 0.3,
                   saturation: float = 0.3, hue_deg: float = 8.0) -> np.ndarray:
     """:func:`adjust_colour` with factors drawn uniformly in [1 - b, 1 + b] (hue in +- hue_deg)."""
-    b, c, s = (float(rng.uniform(1 - v, 1 + v)) for v in (brightness, contrast, saturation))
-    h = float(rng.uniform(-hue_deg, hue_deg))
+    spread = np.array([brightness, contrast, saturation, hue_deg], dtype=np.float64)
+    b, c, s, h = (float(v) for v in rng.uniform(np.array([1, 1, 1, 0]) - spread, np.array([1, 1, 1, 0]) + spread))
     return adjust_colour(rgb, b, c, s, h)
 
 
@@ -191,9 +191,10 @@ def jitter_box(box: tuple[float, float, float], rng: np.random.Generator, shift:
     is multiplied by a factor in [1 - scale, 1 + scale] (uniform)."""
     x0, y0, side = (float(v) for v in box)
     cx, cy = x0 + 0.5 * side, y0 + 0.5 * side
-    cx += float(rng.uniform(-shift, shift)) * side
-    cy += float(rng.uniform(-shift, shift)) * side
-    side *= float(rng.uniform(1 - scale, 1 + scale))
+    dx, dy, f = rng.uniform((-shift, -shift, 1 - scale), (shift, shift, 1 + scale))
+    cx += float(dx) * side
+    cy += float(dy) * side
+    side *= float(f)
     return cx - 0.5 * side, cy - 0.5 * side, side
 
 

@@ -80,8 +80,11 @@ def encode_crop(rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray, info: C
         return normalise_input(rgb, depth_mm, mask)
     m = np.asarray(mask, dtype=bool)
     out = np.empty((6, *m.shape), dtype=np.float32)
-    np.clip(np.moveaxis(np.asarray(rgb, dtype=np.float32), -1, 0), 0.0, 1.0, out=out[:3])
-    out[:3] *= m[None]
+    rgb_chw = out[:3]
+    rgb_chw[:] = np.moveaxis(np.asarray(rgb, dtype=np.float32), -1, 0)
+    np.maximum(rgb_chw, 0.0, out=rgb_chw)
+    np.minimum(rgb_chw, 1.0, out=rgb_chw)
+    rgb_chw *= m[None]
     out[3:] = xyz_channels(depth_mm, m, info, K, diameter_mm)
     return out
 

@@ -302,7 +302,7 @@ class Window:
         vr, vc = info.src_rows >= 0, info.src_cols >= 0
         if ((rows[vr] < 0) | (rows[vr] >= h)).any() or ((cols[vc] < 0) | (cols[vc] >= w)).any():
             return None
-        rows, cols = np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)
+        rows, cols = np.minimum(np.maximum(rows, 0), h - 1), np.minimum(np.maximum(cols, 0), w - 1)
         # Channel-last: each gathered pixel is one contiguous run (twice as fast as channel-first).
         u8 = self.u8.take(rows, axis=0).take(cols, axis=1)
         f32 = self.f32.take(rows, axis=0).take(cols, axis=1)
