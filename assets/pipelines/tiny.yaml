@@ -61,6 +61,7 @@ train:
   max_steps: 250            # per epoch: 2,750 steps, 44,000 samples in all
   per_dataset: true         # one network for both objects (half the training time of one each)
   lr: 0.001
+  schedule: cosine          # to 0 over the 2,739 steps: AR 0.593 against 0.542 without ICP at 40,000 samples (docs/experiments.md)
   val_fraction: 0.1         # 2 of the 12 scenes validate
   workers: 0                # a loader process takes its CPU from the network's threads on 2 cores (bench.train)
   seed: 0
