@@ -8,8 +8,8 @@
 # 80 test frames ~30 s; training 30 epochs x 375 steps of batch 16 (180,000 samples) at about 100
 # samples/s ~30 min (the printed rung's curve is still falling at 40,000 samples, see
 # docs/experiments.md, "Learning curves"; patience 2 lets the learning rate drop inside the
-# budget); inference with and without ICP ~1.5 min; evaluation, diagnosis and report ~4 min. Not
-# yet run end to end with these settings.
+# budget); inference with and without ICP ~1.5 min; evaluation, diagnosis and report ~4 min. Run
+# end to end beside other jobs: AR 0.918 with ICP, 0.790 without (docs/measurements.md).
 #
 # Keys not given here take the defaults listed in pipelines/config.py (SCHEMA).
 preset: cpu30
