@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import sys
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterator, Sequence
 
@@ -60,7 +60,7 @@ from dltpose.bop.models_info import ModelInfo, load_models_info
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
 from dltpose.datasets.symmetry_check import check_symmetries
 from dltpose.geometry.canonical_pose import SymmetryGroupError, symmetry_group, target_pose
-from dltpose.learn.crop import CropInfo, backproject_points, crop_box, crop_indices
+from dltpose.learn.crop import CropInfo, apply_crop, backproject_points, crop_box, crop_indices
 from dltpose.learn.inputs import LEGACY_INPUT, check_input_mode, encode_crop
 from dltpose.errors import BopFormatError, DatasetNotFoundError, DltposeError
 from dltpose.geometry.keypoints import load_keypoints
@@ -302,15 +302,10 @@ class Window:
         vr, vc = info.src_rows >= 0, info.src_cols >= 0
         if ((rows[vr] < 0) | (rows[vr] >= h)).any() or ((cols[vc] < 0) | (cols[vc] >= w)).any():
             return None
-        rows, cols = np.minimum(np.maximum(rows, 0), h - 1), np.minimum(np.maximum(cols, 0), w - 1)
-        # Channel-last: each gathered pixel is one contiguous run (twice as fast as channel-first).
-        u8 = self.u8.take(rows, axis=0).take(cols, axis=1)
-        f32 = self.f32.take(rows, axis=0).take(cols, axis=1)
-        if not (vr.all() and vc.all()):
-            outside = ~(vr[:, None] & vc[None, :])
-            u8[outside] = 0
-            f32[outside] = 0
-        return u8, f32
+        # The same sampling in window coordinates (-1 stays outside the frame). Channel-last
+        # arrays: each gathered pixel is one contiguous run (twice as fast as channel-first).
+        local = replace(info, src_rows=np.where(vr, rows, -1), src_cols=np.where(vc, cols, -1))
+        return apply_crop(self.u8, local), apply_crop(self.f32, local)
 
 
 def window_reach(augment: AugmentConfig | None) -> float:
