@@ -32,9 +32,9 @@ Every row has its own network (and dataset). The rows are timed round-robin,
 one step of each in turn, so that they all see the same machine load (with DataLoader ``workers``
 > 0, which would load ahead meanwhile, the loop and data rows are timed alone, one after the
 other); two warm-up rounds are excluded, then ``--steps`` rounds are timed. ``step_s`` is the median
-step; ``samples_per_s`` is ``batch / step_s`` for compute rows and, for the loop and data rows, the
-samples over the total time of the timed steps (frames are decoded in bursts, once per image group,
-which a median would miss). Torch uses all cores unless ``--threads`` says otherwise; on a shared
+step; ``samples_per_s`` is, for every row, the samples over the total time of its timed steps
+(what a run of those steps takes: frames are decoded in bursts, once per image group, which a
+median would miss), so that ``loop_over_compute`` compares two rates of the same kind. Torch uses all cores unless ``--threads`` says otherwise; on a shared
 machine compare rows of one run (ratios), not absolute figures (and note that torch's threads wait
 for each other: with another process on the cores, two threads can be slower than one).
 
@@ -191,14 +191,13 @@ class LoopData:
 
         from dltpose.learn.samples import ImageGroupedSampler
         from dltpose.train.distributed import RankSlice
-        from dltpose.train.loop import _epoch_seed
+        from dltpose.train.loop import _epoch_seed, loader_kwargs
         c = self.cfg
         ds = self.dataset()
         for i in range(len(ds)):
             ds.window(i)
         sampler = RankSlice(ImageGroupedSampler(ds, shuffle=True, seed=c.seed, images_per_group=c.mix_images), 0, 1)
-        kw = dict(batch_size=c.batch_size, num_workers=c.workers, pin_memory=self.device.type == "cuda",
-                  persistent_workers=False)
+        kw = loader_kwargs(c, self.device)
         epoch = 0
         while True:
             torch.manual_seed(_epoch_seed(c.seed, epoch))
@@ -303,7 +302,7 @@ def main() -> None:
     rows = []
     for (_, row), (times, samples) in zip(together, timed):
         t = float(np.median(times))
-        rate = row["batch"] / t if row["what"].endswith("compute step") else samples / sum(times)
+        rate = samples / sum(times)
         rows.append({**row, "step_s": t, "samples_per_s": rate, "device": device.type})
     if data is not None:
         compute = {r["backbone"]: r["samples_per_s"] for r in rows if r["what"] == "preset compute step"}

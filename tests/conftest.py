@@ -37,9 +37,23 @@ def ycbv_models() -> Path:
 
 @pytest.fixture(scope="session")
 def icbin():
-    """The IC-BIN dataset source (built-in stand-in models, no BOP root)."""
+    """The plain IC-BIN stand-ins' dataset source (``icbinplain``: a cup symmetric about its axis,
+    as the real one; no BOP root)."""
     from dltpose.datasets import open_dataset
-    return open_dataset("icbin")
+    return open_dataset("icbinplain")
+
+
+@pytest.fixture(scope="session")
+def plain_icbin_root(tmp_path_factory) -> Path:
+    """A BOP root whose ``icbin/models`` (and ``models_eval``) are the plain stand-ins: IC-BIN
+    under the name ``icbin`` with a symmetric cup, as with the real models (the default built-in
+    stand-ins without a root are the printed ones, which break the cup's symmetry)."""
+    import shutil
+    from dltpose.assets import ICBIN_PLAIN_MODELS_DIR
+    root = tmp_path_factory.mktemp("plain_icbin_root")
+    for sub in ("models", "models_eval"):
+        shutil.copytree(ICBIN_PLAIN_MODELS_DIR.parent / sub, root / "icbin" / sub)
+    return root
 
 
 @pytest.fixture(scope="session")
@@ -83,10 +97,11 @@ def _digests(root: Path) -> dict[str, str]:
 
 
 @pytest.fixture(scope="session")
-def render_split(tmp_path_factory):
+def render_split(tmp_path_factory, plain_icbin_root):
     """The suite's one split factory: ``render_split(("train_pbr", 4), ("test", 11), dataset="icbin",
     scenes=2, frames=2, scale=0.25, bop_path=None)`` renders each (split, seed) with ``python -m
-    datagen.render --renderer pyrender`` into one ``--out`` folder and returns it. Each distinct set
+    datagen.render --renderer pyrender`` into one ``--out`` folder and returns it. ``icbin`` without
+    a ``bop_path`` renders the plain stand-ins (:func:`plain_icbin_root`), the suite's IC-BIN. Each distinct set
     of arguments is rendered once per session and shared, read-only (a test that writes copies
     first); at the end of the session every shared folder is checked against its bytes after
     rendering, so a test that wrote into one fails."""
@@ -94,6 +109,8 @@ def render_split(tmp_path_factory):
 
     def render(*renders: tuple[str, int], dataset: str = "icbin", scenes: int = 2, frames: int = 2,
                scale: float = 0.25, bop_path: Path | None = None) -> Path:
+        if dataset == "icbin" and bop_path is None:
+            bop_path = plain_icbin_root
         key = (tuple(renders), dataset, scenes, frames, float(scale), str(bop_path))
         if key not in made:
             out = tmp_path_factory.mktemp(f"split_{dataset}")
@@ -118,8 +135,9 @@ def tiny_split(render_split) -> Path:
     """The ``--out`` folder of a tiny IC-BIN render, made once per test session and shared, read-only,
     by the tests of the learned half and the evaluation (:func:`render_split`).
 
-    Contents (``python -m datagen.render --dataset icbin --renderer pyrender --image-scale 0.25
-    --scenes 2 --frames-per-scene 2``, images 160 x 120 px, built-in stand-in models 1 and 2)::
+    Contents (``python -m datagen.render --dataset icbin --bop-path PLAIN_ROOT --renderer pyrender
+    --image-scale 0.25 --scenes 2 --frames-per-scene 2``, images 160 x 120 px, the plain stand-in
+    models 1 and 2 (:func:`plain_icbin_root`))::
 
         OUT/icbin/camera.json, models/ (obj_000001.ply, obj_000002.ply, models_info.json),
                   keypoints/ (obj_000001.json, obj_000002.json: computed with seed 4)

@@ -87,7 +87,7 @@ def test_training_stops_at_once_on_a_truncated_exr(tiny_split, tmp_path):
     assert not out.exists()                               # nothing half-made
 
 
-def test_one_definition_of_a_complete_scene(tiny_split, tmp_path):
+def test_one_definition_of_a_complete_scene(tiny_split, plain_icbin_root, tmp_path):
     """The writer's markers decide for every reader: a scene killed after scene_gt_info.json but
     before .complete (it still holds .incomplete) is incomplete for training, evaluation and the
     generator; a scene without either marker (an official BOP scene) is complete."""
@@ -117,8 +117,9 @@ def test_one_definition_of_a_complete_scene(tiny_split, tmp_path):
     (killed / ".complete").unlink()
     (killed / ".incomplete").write_text("")
     before = layout.scene_dir(split, 0).joinpath(".complete").read_bytes()
-    r = run_module("datagen.render", "--dataset", "icbin", "--renderer", "pyrender", "--scenes", "2",
-                   "--frames-per-scene", "2", "--image-scale", "0.25", "--seed", "4", "--out", str(tmp_path))
+    r = run_module("datagen.render", "--dataset", "icbin", "--bop-path", str(plain_icbin_root), "--renderer",
+                   "pyrender", "--scenes", "2", "--frames-per-scene", "2", "--image-scale", "0.25", "--seed", "4",
+                   "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr[-2000:]
     assert "1 of 2 scenes already complete" in r.stderr
     assert (killed / ".complete").is_file() and not (killed / ".incomplete").exists()

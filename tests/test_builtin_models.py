@@ -7,7 +7,7 @@ import pytest
 from conftest import run_module
 from dltpose import bop
 from dltpose.datasets import source as datasets
-from dltpose.datasets.builtin_models import ICBIN_MODELS_DIR, make_coffee_cup, make_juice_carton, write_icbin_models
+from dltpose.datasets.builtin_models import ICBIN_PLAIN_MODELS_DIR, make_coffee_cup, make_juice_carton, write_icbin_models
 from dltpose.errors import DatasetNotFoundError
 from dltpose.datasets.models_info import compute_model_info
 
@@ -15,7 +15,7 @@ from dltpose.datasets.models_info import compute_model_info
 def test_committed_models_are_what_the_generator_writes(tmp_path):
     write_icbin_models(tmp_path)
     for name in ("obj_000001.ply", "obj_000002.ply", "models_info.json"):
-        assert (tmp_path / name).read_bytes() == (ICBIN_MODELS_DIR / name).read_bytes(), name
+        assert (tmp_path / name).read_bytes() == (ICBIN_PLAIN_MODELS_DIR / name).read_bytes(), name
 
 
 def closed_and_oriented(faces: np.ndarray) -> tuple[bool, bool]:
@@ -29,7 +29,7 @@ def closed_and_oriented(faces: np.ndarray) -> tuple[bool, bool]:
 
 @pytest.mark.parametrize("obj_id", [1, 2])
 def test_models_are_watertight_genus0_outward(obj_id):
-    m = bop.load_model(ICBIN_MODELS_DIR / f"obj_{obj_id:06d}.ply")
+    m = bop.load_model(ICBIN_PLAIN_MODELS_DIR / f"obj_{obj_id:06d}.ply")
     closed, oriented = closed_and_oriented(m.faces)
     assert closed and oriented
     n_edges = len(m.faces) * 3 // 2
@@ -40,9 +40,9 @@ def test_models_are_watertight_genus0_outward(obj_id):
 
 
 def test_models_info_and_proportions():
-    info = bop.load_models_info(ICBIN_MODELS_DIR / "models_info.json")
+    info = bop.load_models_info(ICBIN_PLAIN_MODELS_DIR / "models_info.json")
     for obj_id in (1, 2):
-        fresh = compute_model_info(bop.load_model(ICBIN_MODELS_DIR / f"obj_{obj_id:06d}.ply"))
+        fresh = compute_model_info(bop.load_model(ICBIN_PLAIN_MODELS_DIR / f"obj_{obj_id:06d}.ply"))
         assert np.isclose(fresh.diameter_mm, info[obj_id].diameter_mm, rtol=1e-9)
     cup, carton = info[1], info[2]
     # A paper coffee cup about 8.5 cm across the rim and 9.4 cm tall; a carton of 6 x 6 x 13.6 cm.
@@ -90,7 +90,8 @@ def test_fallback_prints_one_line(capsys):
     datasets.open_dataset("icbin")
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "built-in stand-in models" in err[0] and "--bop-path" in err[0]
-    assert src.builtin and src.models_dir == ICBIN_MODELS_DIR and src.obj_ids == [1, 2]
+    assert src.builtin and src.models_dir == ICBIN_PLAIN_MODELS_DIR.parent.parent / "icbinprinted" / "models"
+    assert src.obj_ids == [1, 2] and "icbinprinted" in err[0]           # the printed stand-ins
 
 
 def test_other_datasets_without_root_say_what_to_download():

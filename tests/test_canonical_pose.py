@@ -57,9 +57,9 @@ def test_invariant_to_the_turn_and_same_surface(seed):
 
 def test_target_pose_follows_models_info():
     from dltpose.bop.models_info import ContinuousSymmetry
-    from dltpose.datasets.builtin_models import ICBIN_MODELS_DIR
+    from dltpose.datasets.builtin_models import ICBIN_PLAIN_MODELS_DIR
     from dltpose.bop.models_info import load_models_info
-    infos = load_models_info(ICBIN_MODELS_DIR / "models_info.json")
+    infos = load_models_info(ICBIN_PLAIN_MODELS_DIR / "models_info.json")
     R, t = Rotation.random(random_state=3).as_matrix(), np.array([20.0, -40.0, 700.0])
     Rc, tc = target_pose(infos[1], R, t)                      # the cup: continuous about z
     assert np.allclose(Rc, canonical_pose(R, t, np.array([0.0, 0.0, 1.0]), np.zeros(3))[0])

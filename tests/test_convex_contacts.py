@@ -290,12 +290,12 @@ def test_the_built_in_cup_ships_its_parts(tmp_path, monkeypatch):
 def test_rung_cups_ship_the_plain_cups_convex_parts(tmp_path, monkeypatch, rung):
     """The built-in rungs' cups (the plain cup made finer) collide as the plain cup's parts, read
     from assets/convex_parts/ under their own keys: no CoACD run, nothing written to the cache."""
-    from dltpose.datasets.builtin_models import ICBIN_MODELS_DIR, RUNG_MODELS_DIRS
+    from dltpose.datasets.builtin_models import ICBIN_PLAIN_MODELS_DIR, RUNG_MODELS_DIRS
     monkeypatch.setenv("DLTPOSE_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setattr(convex_parts, "decompose", lambda *a, **k: pytest.fail("ran CoACD"))
     convex_parts.clear_memory_cache()
     try:
-        plain = file_parts(ICBIN_MODELS_DIR / "obj_000001.ply")
+        plain = file_parts(ICBIN_PLAIN_MODELS_DIR / "obj_000001.ply")
         parts = file_parts(RUNG_MODELS_DIRS[rung] / "obj_000001.ply")
         assert len(parts) == len(plain) and all(np.array_equal(a, b) for a, b in zip(parts, plain))
         assert not (tmp_path / "cache").exists()
@@ -311,14 +311,14 @@ def test_ship_builtin_writes_the_committed_entries_and_removes_stale_ones(tmp_pa
     import shutil
 
     from dltpose.bop.layout import model_path
-    from dltpose.datasets.builtin_models import ICBIN_MODELS_DIR, RUNG_MODELS_DIRS
+    from dltpose.datasets.builtin_models import ICBIN_PLAIN_MODELS_DIR, RUNG_MODELS_DIRS
     monkeypatch.setenv("DLTPOSE_CACHE_DIR", str(tmp_path / "cache"))
     monkeypatch.setattr(convex_parts, "decompose", lambda *a, **k: pytest.fail("ran CoACD"))
     convex_parts.clear_memory_cache()
     committed = {p.name: p.read_bytes() for p in convex_parts.SHIPPED_DIR.glob("*.npz")}
     assert len(committed) == 3
     shipped = tmp_path / "shipped"
-    plain = file_parts(model_path(ICBIN_MODELS_DIR, 1))
+    plain = file_parts(model_path(ICBIN_PLAIN_MODELS_DIR, 1))
     convex_parts._write_entry(shipped / f"{'0' * 64}.npz", "0" * 64, plain)          # stale: no model's key
     assert convex_parts.main(["--ship-builtin", "--into", str(shipped)]) == 0
     assert {p.name: p.read_bytes() for p in shipped.glob("*.npz")} == committed
@@ -342,7 +342,7 @@ def test_ship_builtin_writes_the_committed_entries_and_removes_stale_ones(tmp_pa
     assert not (tmp_path / "cache").exists()
     # A model that keeps its own hull has no parts to ship; the command needs its flag.
     with pytest.raises(convex_parts.ConvexPartsError, match="nearly convex"):
-        convex_parts.ship_parts_as(model_path(ICBIN_MODELS_DIR, 2), model_path(ICBIN_MODELS_DIR, 2), shipped)
+        convex_parts.ship_parts_as(model_path(ICBIN_PLAIN_MODELS_DIR, 2), model_path(ICBIN_PLAIN_MODELS_DIR, 2), shipped)
     with pytest.raises(SystemExit):
         convex_parts.main([])
     convex_parts.clear_memory_cache()

@@ -37,9 +37,12 @@ def digest(root: Path) -> dict[str, str]:
 
 
 @pytest.fixture(scope="module")
-def run_a(render_split):
-    """ARGS rendered once (the suite's shared factory): the reference the other runs must equal."""
-    return render_split(("train_pbr", 5))
+def run_a(tmp_path_factory):
+    """ARGS rendered once: the reference the other runs must equal (the default IC-BIN, the printed
+    stand-ins; the suite's shared factory renders the plain ones)."""
+    out = tmp_path_factory.mktemp("run_a")
+    render(out)
+    return out
 
 
 def test_layout_and_files(run_a):

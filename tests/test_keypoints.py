@@ -6,7 +6,7 @@ import json
 import numpy as np
 
 from conftest import run_module
-from dltpose.datasets.builtin_models import ICBIN_MODELS_DIR, make_coffee_cup, make_juice_carton
+from dltpose.datasets.builtin_models import ICBIN_PLAIN_MODELS_DIR, make_coffee_cup, make_juice_carton
 from dltpose.pose.dlt import check_keypoints, solve_dlt
 from dltpose.geometry.keypoints import (amplification, bbox_keypoints, fps_keypoints, load_keypoints, make_keypoints,
                                         symmetric_keypoints)
@@ -63,13 +63,13 @@ def test_fps_and_bbox_basics():
 
 
 def test_keypoints_cli(tmp_path):
-    r = run_module("dltpose.keypoints", "--models", str(ICBIN_MODELS_DIR), "--method", "auto", "--out", str(tmp_path))
+    r = run_module("dltpose.keypoints", "--models", str(ICBIN_PLAIN_MODELS_DIR), "--method", "auto", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
     k1, k2 = load_keypoints(tmp_path / "obj_000001.json"), load_keypoints(tmp_path / "obj_000002.json")
     # the symmetric cup too: its targets use a canonical pose, so its keypoints need no pairs
     assert k1.method == "optimized" and not k1.pairs
     assert k2.method == "optimized" and not k2.pairs
-    r = run_module("dltpose.keypoints", "--models", str(ICBIN_MODELS_DIR), "--method", "symmetric",
+    r = run_module("dltpose.keypoints", "--models", str(ICBIN_PLAIN_MODELS_DIR), "--method", "symmetric",
                    "--out", str(tmp_path / "alg1"))
     assert r.returncode == 0, r.stderr
     k1 = load_keypoints(tmp_path / "alg1" / "obj_000001.json")
@@ -78,6 +78,6 @@ def test_keypoints_cli(tmp_path):
     assert raw["units"] == "mm" and raw["frame"] == "object" and raw["params"]["seed"] == 0
     base = raw["params"]["baseline_amplification"]
     assert raw["amplification_gdop"] < base["fps"] and raw["amplification_gdop"] < base["bbox"]
-    r = run_module("dltpose.keypoints", "--models", str(ICBIN_MODELS_DIR), "--method", "bbox", "--num", "3",
+    r = run_module("dltpose.keypoints", "--models", str(ICBIN_PLAIN_MODELS_DIR), "--method", "bbox", "--num", "3",
                    "--out", str(tmp_path))
     assert r.returncode == 2 and "at least 4" in r.stderr

@@ -19,7 +19,7 @@ from dltpose.bop.images import read_depth, read_mask, read_rgb
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
 from dltpose.learn.crop import apply_crop, backproject_crop, crop_box, crop_indices
 from dltpose.learn.inputs import encode_image
-from dltpose.learn.samples import (ImageGroupedSampler, InstanceDataset, complete_scenes, index_instances,
+from dltpose.learn.samples import (ImageGroupedSampler, InstanceDataset, collate_batch, complete_scenes, index_instances,
                              load_object_specs)
 from dltpose.errors import BopFormatError, DatasetNotFoundError, DltposeError
 from dltpose.geometry.keypoints import KeypointSet, load_keypoints, save_keypoints
@@ -545,3 +545,23 @@ def test_clear_errors(data, tmp_path):
     (bad / "obj_000001.json").write_text(json.dumps({"keypoints": [[0, 0, 0]]}))
     with pytest.raises(BopFormatError, match="'keypoints'"):
         InstanceDataset(data, "train_pbr", [1], keypoints_dir=bad)
+
+
+def test_a_batch_is_its_samples_stacked(data):
+    """Samples made together (the DataLoader's path) are the samples made one by one, stacked as
+    torch's default collate stacks them: batching mixes nothing between samples, and a loader
+    with either collate gives the same batch."""
+    cfg = dict(p_mask=1.0, p_colour=1.0, p_blur=0.5, p_noise=1.0, p_depth_noise=1.0, p_depth_holes=0.5)
+    ds = InstanceDataset(data, "train_pbr", crop_size=S, augment=cfg, seed=3, input_mode="xyz")
+    order = [5, 0, 3, 1, 4, 2][:len(ds)]
+    batch = collate_batch(ds.__getitems__(order))
+    alone = torch.utils.data.default_collate([ds[i] for i in order])
+    assert set(batch) == set(alone)
+    for k in alone:
+        assert batch[k].dtype == alone[k].dtype and torch.equal(batch[k], alone[k]), k
+    loader = torch.utils.data.DataLoader(ds, batch_size=len(order), sampler=order)
+    fast = torch.utils.data.DataLoader(ds, batch_size=len(order), sampler=order, collate_fn=collate_batch)
+    for a, b in zip(loader, fast):
+        assert all(torch.equal(a[k], b[k]) for k in alone)
+    one = ds.__getitems__([order[0]])
+    assert len(one) == 1 and all(torch.equal(one[0][k], alone[k][0]) for k in alone)

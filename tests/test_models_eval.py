@@ -11,7 +11,7 @@ from conftest import run_module
 from dltpose.bop import layout
 from dltpose.bop.models import load_model
 from dltpose.bop.ply import Mesh
-from dltpose.datasets.builtin_models import ICBIN_MODELS_DIR
+from dltpose.datasets.builtin_models import ICBIN_PLAIN_MODELS_DIR
 from dltpose.datasets.models_eval import ensure_models_eval, models_eval_dir, resample_for_eval
 from dltpose.eval.evaluate import models_folder
 
@@ -40,16 +40,16 @@ def test_a_box_is_remeshed_on_its_faces_with_uniform_edges():
 
 
 def test_the_shipped_evaluation_models_are_the_remeshed_builtin_models(tmp_path):
-    made = ensure_models_eval(ICBIN_MODELS_DIR, tmp_path)
+    made = ensure_models_eval(ICBIN_PLAIN_MODELS_DIR, tmp_path)
     assert made == [1, 2]
     for i in made:
         p = layout.model_path(tmp_path, i)
-        assert p.read_bytes() == layout.model_path(models_eval_dir(ICBIN_MODELS_DIR.parent), i).read_bytes()
-        m, src = load_model(p), load_model(layout.model_path(ICBIN_MODELS_DIR, i))
+        assert p.read_bytes() == layout.model_path(models_eval_dir(ICBIN_PLAIN_MODELS_DIR.parent), i).read_bytes()
+        m, src = load_model(p), load_model(layout.model_path(ICBIN_PLAIN_MODELS_DIR, i))
         # within the rim-preserving bound of the remeshing: the bounding box moves by < 0.3 mm
         assert np.abs(m.vertices.min(0) - src.vertices.min(0)).max() < 0.3
         assert np.abs(m.vertices.max(0) - src.vertices.max(0)).max() < 0.3
-    assert ensure_models_eval(ICBIN_MODELS_DIR, tmp_path) == []      # a cache: nothing made twice
+    assert ensure_models_eval(ICBIN_PLAIN_MODELS_DIR, tmp_path) == []      # a cache: nothing made twice
 
 
 def test_generated_data_carries_them_and_eval_makes_or_declines_them(tiny_split, tmp_path, capsys):

@@ -3,6 +3,7 @@ printed rung: same surfaces, their colours, determinism, and the presets that us
 from __future__ import annotations
 
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from dltpose.datasets import builtin_models as bm
 from dltpose.datasets import open_dataset
 from dltpose.datasets import presets
 from dltpose.datasets import source as datasets
-from dltpose.datasets.builtin_models import ICBIN_MODELS_DIR, RUNG_MODELS_DIRS
+from dltpose.datasets.builtin_models import ICBIN_PLAIN_MODELS_DIR, RUNG_MODELS_DIRS
 from dltpose.datasets.models_eval import models_eval_dir
 from dltpose.datasets.presets import ConfigError, load_preset
 
@@ -30,12 +31,12 @@ def test_committed_rungs_are_what_the_generator_writes(tmp_path, rung):
     out = bm.write_icbin_models(tmp_path / rung / "models", rung)
     for name in ("obj_000001.ply", "obj_000002.ply", "models_info.json"):
         assert (out / name).read_bytes() == (RUNG_MODELS_DIRS[rung] / name).read_bytes(), name
-    ev = bm.write_rung_models_eval(out, models_eval_dir(ICBIN_MODELS_DIR.parent))
+    ev = bm.write_rung_models_eval(out, models_eval_dir(ICBIN_PLAIN_MODELS_DIR.parent))
     shipped = models_eval_dir(RUNG_MODELS_DIRS[rung].parent)
     for name in ("obj_000001.ply", "obj_000002.ply", "models_info.json"):
         assert (ev / name).read_bytes() == (shipped / name).read_bytes(), name
     # the evaluation models are the plain ones (the same surface), the models_info the rung's
-    plain_ev = models_eval_dir(ICBIN_MODELS_DIR.parent)
+    plain_ev = models_eval_dir(ICBIN_PLAIN_MODELS_DIR.parent)
     assert (shipped / "obj_000001.ply").read_bytes() == (plain_ev / "obj_000001.ply").read_bytes()
     assert (shipped / "models_info.json").read_bytes() == (out / "models_info.json").read_bytes()
 
@@ -63,7 +64,7 @@ def _area(mesh: bop.Mesh) -> float:
 @pytest.mark.parametrize("obj_id", [1, 2])
 def test_rung_meshes_are_the_plain_surface_finer(rung, obj_id):
     from test_builtin_models import closed_and_oriented
-    plain, m = bop.load_model(layout.model_path(ICBIN_MODELS_DIR, obj_id)), _model(rung, obj_id)
+    plain, m = bop.load_model(layout.model_path(ICBIN_PLAIN_MODELS_DIR, obj_id)), _model(rung, obj_id)
     assert len(m.vertices) > 4 * len(plain.vertices) and m.colors is not None
     V, F = m.vertices, m.faces
     assert np.array_equal(V.min(0), plain.vertices.min(0)) and np.array_equal(V.max(0), plain.vertices.max(0))
@@ -76,7 +77,7 @@ def test_rung_meshes_are_the_plain_surface_finer(rung, obj_id):
     # the plain vertices are kept (the features: rim, cap, corners)
     assert cKDTree(V).query(plain.vertices)[0].max() < 1e-5
     info = bop.load_models_info(RUNG_MODELS_DIRS[rung] / "models_info.json")[obj_id]
-    plain_info = bop.load_models_info(ICBIN_MODELS_DIR / "models_info.json")[obj_id]
+    plain_info = bop.load_models_info(ICBIN_PLAIN_MODELS_DIR / "models_info.json")[obj_id]
     assert not info.is_symmetric and info.diameter_mm == plain_info.diameter_mm
     assert np.array_equal(info.min_mm, plain_info.min_mm) and np.array_equal(info.size_mm, plain_info.size_mm)
 
@@ -123,7 +124,7 @@ def _rz(deg: float) -> np.ndarray:
 
 
 def test_print_breaks_the_plain_objects_symmetries():
-    plain_cup = bop.load_model(layout.model_path(ICBIN_MODELS_DIR, 1))
+    plain_cup = bop.load_model(layout.model_path(ICBIN_PLAIN_MODELS_DIR, 1))
     assert _colour_change(plain_cup, _rz(90)).max() == 0              # the plain cup: one colour all round
     cup, carton = _model("printed", 1), _model("printed", 2)
     for deg in (30, 90, 180, 270):                                     # multiples of the cup's segment angle
@@ -161,9 +162,36 @@ def test_presets_of_the_rungs():
         assert src.models_dir == RUNG_MODELS_DIRS[rung] and src.obj_ids == [1, 2]
         assert p.symmetric_obj_ids == sym
         assert [o for o in (1, 2) if src.models_info[o].is_symmetric] == list(sym)
-        assert (p.recipe, p.objects, p.test_depth_range_mm) == (icbin.recipe, icbin.objects, icbin.test_depth_range_mm)
+        assert (replace(p.recipe, unlit_targets=False), p.objects, p.test_depth_range_mm) == \
+            (icbin.recipe, icbin.objects, icbin.test_depth_range_mm)
         assert np.array_equal(p.camera.K, icbin.camera.K) and p.camera.width == 640
-    assert open_dataset("icbin").models_dir == ICBIN_MODELS_DIR and load_preset("icbin").extends is None
+        assert p.recipe.unlit_targets == (rung == "nocs")          # the colour-coded rung is drawn unshaded
+    # icbin itself: the printed stand-ins without a root, its symmetric ids the real cup's
+    src = open_dataset("icbin")
+    assert src.models_dir == RUNG_MODELS_DIRS["printed"] and src.builtin and load_preset("icbin").extends is None
+    assert load_preset("icbin").symmetric_obj_ids == (1,) and src.preset.symmetric_obj_ids == ()
+    assert RUNG_MODELS_DIRS["plain"] == ICBIN_PLAIN_MODELS_DIR
+
+
+def test_icbin_under_a_bop_root(tmp_path):
+    """ROOT/icbin/models holding a copy of the printed stand-ins (generated data) opens with their
+    symmetries (none); the plain models there (a symmetric cup, as the real IC-BIN's) with the
+    preset's; a printed cup whose models_info is not the stand-ins' must list the cup's symmetry."""
+    models = tmp_path / "icbin" / "models"
+    shutil.copytree(RUNG_MODELS_DIRS["printed"], models)
+    src = open_dataset("icbin", bop_path=tmp_path)
+    assert src.builtin and src.models_dir == models and src.preset.symmetric_obj_ids == ()
+    assert src.dataset_dir == tmp_path / "icbin"
+    shutil.rmtree(models)
+    shutil.copytree(RUNG_MODELS_DIRS["plain"], models)
+    src = open_dataset("icbin", bop_path=tmp_path)
+    assert not src.builtin and src.preset.symmetric_obj_ids == (1,) and src.models_info[1].is_symmetric
+    shutil.rmtree(models)
+    shutil.copytree(RUNG_MODELS_DIRS["printed"], models)
+    info = models / "models_info.json"
+    info.write_text(info.read_text() + "\n")                 # the same entries, other bytes: not the stand-ins
+    with pytest.raises(ConfigError, match="symmetric_obj_ids.*object 1"):
+        open_dataset("icbin", bop_path=tmp_path)
 
 
 def test_a_variant_under_a_bop_root(tmp_path, capsys):
@@ -176,7 +204,7 @@ def test_a_variant_under_a_bop_root(tmp_path, capsys):
     assert "variant of icbin" in err and "--dataset icbin" in err and "icbinnocs_base.zip" not in err
     shutil.copytree(RUNG_MODELS_DIRS["nocs"], tmp_path / "icbinnocs" / "models")
     src = open_dataset("icbinnocs", bop_path=tmp_path)
-    assert not src.builtin and src.models_dir == tmp_path / "icbinnocs" / "models"
+    assert src.builtin and src.models_dir == tmp_path / "icbinnocs" / "models"       # a copy of the stand-ins
     assert src.preset.symmetric_obj_ids == ()
 
 

@@ -345,7 +345,7 @@ def test_same_seed_same_textures_same_bytes_and_the_same_scene_as_without(texdir
     for obj_id in src.obj_ids:                 # given: computing them ("auto") would cost most of the test
         save_keypoints(keypoints_path(tmp_path / "kp", obj_id), make_keypoints(load_model(src.model_path(obj_id)),
                                                                               "bbox"))
-    common = ["--renderer", "pyrender", "--scenes", "1", "--frames-per-scene", "1", "--image-scale", "0.25",
+    common = ["--dataset", "icbin", "--renderer", "pyrender", "--scenes", "1", "--frames-per-scene", "1", "--image-scale", "0.25",
               "--seed", "3", "--keypoints", str(tmp_path / "kp")]
     for name, extra in (("a", ["--textures", str(texdir)]), ("b", ["--textures", str(texdir)]), ("plain", [])):
         assert main([*common, "--out", str(tmp_path / name), *extra]) == 0

@@ -361,7 +361,7 @@ def test_presets():
     assert 200 <= t["render_train"]["scenes"] * t["render_train"]["frames_per_scene"] <= 500
     assert 15 <= t["render_test"]["scenes"] * t["render_test"]["frames_per_scene"] <= 30
     assert t["render_test"]["seed"] != t["render_train"]["seed"]
-    assert t["dataset"] == "icbinprinted"              # the rung that learns on 2 cores (docs/experiments.md)
+    assert t["dataset"] == "icbin"                     # without a root: the printed rung, which learns on 2 cores
     assert (t["train"]["backbone"], t["train"]["decoder_width"], t["train"]["crop_size"]) == ("resnet18-w0.5", 8, 64)
     assert t["infer"]["oracle_masks"] is True
     samples = t["train"]["epochs"] * t["train"]["max_steps"] * t["train"]["batch_size"]

@@ -90,8 +90,8 @@ def test_custom_dataset_config_errors_name_file_and_field(tmp_path, ycbv_models)
 
 
 def test_known_dataset_under_a_bop_root_uses_its_files(tmp_path):
-    builtin = load_preset("icbin").builtin_models
-    shutil.copytree(builtin, tmp_path / "icbin" / "models")
+    models = load_preset("icbinplain").builtin_models          # a symmetric cup, as the real IC-BIN's
+    shutil.copytree(models, tmp_path / "icbin" / "models")
     bop.save_camera(tmp_path / "icbin" / "camera.json",
                     bop.CameraIntrinsics.from_params(551.5, 540.0, 316.0, 244.0, 640, 480, 0.1))
     src = open_dataset("icbin", bop_path=tmp_path)

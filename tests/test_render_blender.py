@@ -171,6 +171,24 @@ def test_vertex_colours_replace_the_base_colour(renderer, cam):
     assert np.all(np.abs(np.median(rgb[inside], axis=0) - expected) < 10)
 
 
+def test_unlit_vertex_colours_come_out_as_they_are(renderer, cam):
+    """An unlit material (the colour-coded rung's targets) shows its vertex colour unshaded: in a
+    dark world with one point light the ball's pixels are the vertex colour's sRGB on its lit and
+    its unlit side alike."""
+    vc = (40, 170, 90)
+    ball = sphere_mesh(60.0, 4)
+    ball.colors = np.tile(np.array(vc, dtype=np.uint8), (len(ball.vertices), 1))
+    mat = Material(base_color=(0.9, 0.1, 0.1), roughness=1.0, specular=0.0, use_vertex_colors=True, unlit=True)
+    centre = np.array([0.0, 0.0, 450.0])
+    lights = [Light("point", (300.0, 0.0, 300.0), 50.0)]
+    scene = one_object_scene(cam, SceneObject("ball", "target", pose(centre), mat, obj_id=1, mesh=ball),
+                             background=(0.0, 0.0, 0.0), lights=lights)
+    rgb = renderer.render_rgb(scene, IDENTITY_VIEW)[0].astype(np.float64)
+    inside = sphere_silhouette(cam, centre, 50.0)
+    assert inside.sum() > 200
+    assert np.abs(rgb[inside] - np.array(vc)).max() <= 2
+
+
 def test_texture_is_box_mapped_at_world_position_over_texture_mm(renderer, cam):
     """A noise-textured floor seen from above at an angle: each pixel shows the texel that the
     box projection puts at its pixel centre's world point (on a face up: u = 1 - y / texture_mm,

@@ -320,6 +320,37 @@ def test_rgb_background_textures_and_vertex_colours():
     assert set(f.timings) >= {"rgb", "seg", "masks"}
 
 
+def test_unlit_targets_show_their_vertex_colours_as_they_are():
+    """An unlit material (the colour-coded rung's targets) is drawn in its vertex colours, unshaded:
+    every pixel of the box's interior is its vertex's sRGB, under any light, on every face; lit,
+    the same box's faces are shaded differently."""
+    cube = trimesh.creation.box(extents=(40, 40, 40))
+    cube.unmerge_vertices()                                          # each triangle its own vertices
+    palette = np.array([[200, 40, 90], [30, 170, 220], [240, 200, 20], [90, 90, 90], [10, 120, 40], [250, 250, 250]])
+    normal = cube.face_normals
+    face_colour = palette[np.argmax(np.abs(normal), axis=1) * 2 + (normal.max(axis=1) > 0.5)]
+    colors = np.repeat(face_colour, 3, axis=0).astype(np.uint8)      # one colour per side of the cube
+    mesh = Mesh(np.asarray(cube.vertices), np.asarray(cube.faces), colors=colors)
+    lights = [Light("point", (200.0, -300.0, 600.0), 3.0)]
+    view = look_at(np.array([150.0, -200.0, 380.0]), np.array([0.0, 0.0, 20.0]), 0.0)
+    shown = {}
+    for unlit in (True, False):
+        box = SceneObject("box", "target", pose(t=(0.0, 0.0, 20.0)), Material(use_vertex_colors=True, unlit=unlit),
+                          obj_id=1, mesh=mesh)
+        shown[unlit] = renderer().render(scene_of([box], lights), view)
+    f = shown[True]
+    e = np.pad(f.object_index != 1, 1, constant_values=True)
+    inner = ~np.any([e[1 + dv:e.shape[0] - 1 + dv, 1 + du:e.shape[1] - 1 + du]
+                     for dv in (-1, 0, 1) for du in (-1, 0, 1)], axis=0)      # 1 px inside the box
+    px = f.rgb[inner].astype(int)
+    assert inner.sum() > 300
+    nearest = np.abs(px[:, None, :] - palette[None]).max(axis=2)          # to each side's colour
+    assert (nearest.min(axis=1) <= 1).mean() > 0.97                       # (the sides' seams blend)
+    assert len(np.unique(nearest.argmin(axis=1))) == 3                    # three sides in view
+    lit = shown[False].rgb[inner].astype(int)
+    assert np.abs(lit - px).max() > 20
+
+
 def test_geometry_only_mode_and_repeatable_across_scenes():
     a = scene_of([SceneObject("a", "target", pose(t=(0, 0, 20.0)), GREY, obj_id=1, mesh=box_mesh((50, 50, 40)))])
     b = scene_of([SceneObject("b", "target", pose(rot([0, 0, 1], 30), (10, 0, 20.0)), GREY, obj_id=1,

@@ -129,7 +129,7 @@ def test_a_continuous_axis_is_checked_at_angles_off_its_true_order(tmp_path):
 
 
 def test_the_builtin_cups_axis_passes(tmp_path):
-    src = open_dataset("icbin")
+    src = open_dataset("icbinplain")
     (cup,) = src.symmetry_checks[1]
     assert cup.field == "symmetries_continuous[0]" and cup.distance_mm < 0.001 * src.models_info[1].diameter_mm
     assert src.symmetry_checks[2] == []                                  # the carton lists none
@@ -218,9 +218,11 @@ def test_dataset_info_shows_the_symmetries_models_info_lists(tmp_path, capsys):
     assert main(["--dataset", "prism", "--bop-path", str(root), "--json"]) == 0
     (o,) = json.loads(capsys.readouterr().out)["objects"]
     assert o["symmetric"] is True and o["symmetries"] == "8 discrete" and o["symmetry_distance_mm"] < 1e-9
-    assert main(["--dataset", "icbin", "--json"]) == 0
+    assert main(["--dataset", "icbinplain", "--json"]) == 0
     cup, carton = json.loads(capsys.readouterr().out)["objects"]
     assert cup["symmetries"] == "continuous about [0, 0, 1]" and carton["symmetries"] == "none"
+    assert main(["--dataset", "icbin", "--json"]) == 0                 # the printed stand-ins: none
+    assert [o["symmetries"] for o in json.loads(capsys.readouterr().out)["objects"]] == ["none", "none"]
 
 
 def test_a_missing_texture_loads_untextured_with_one_line(tmp_path, capsys):

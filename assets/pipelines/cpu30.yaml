@@ -13,7 +13,7 @@
 #
 # Keys not given here take the defaults listed in pipelines/config.py (SCHEMA).
 preset: cpu30
-dataset: icbinprinted       # the printed stand-ins (docs/experiments.md, "Learning curves")
+dataset: icbin              # no BOP root: the printed stand-ins (docs/experiments.md, "Learning curves")
 bop_path: null
 device: auto
 

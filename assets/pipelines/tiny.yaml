@@ -3,10 +3,10 @@
 #
 #   python -m pipelines.train_from_synthetic                     # = --preset tiny
 #
-# IC-BIN on the printed built-in stand-ins (icbinprinted): on 2 cores the plain carton's
-# radial error stays above each crop's mean radius for 72,000 samples, the printed one's falls
-# below it within 16,000 (docs/experiments.md, "Learning curves"). With a BOP root and
-# dataset=icbin the real models are used instead.
+# IC-BIN without a BOP root: its built-in printed stand-ins (the rung icbinprinted). On 2 cores
+# the plain carton's (icbinplain) radial error stays above each crop's mean radius for 80,000
+# samples, the printed one's falls below it within 16,000 (docs/experiments.md, "Learning
+# curves"). With bop_path=ROOT holding IC-BIN's models the real models are used instead.
 #
 # Budget (2 cores, no GPU): assets ~10 s; 300 training frames at 320x240 with pyrender ~1.5 min;
 # 20 test frames ~15 s; training 2,750 steps of batch 16 of a half-width ResNet-18 at about 100
@@ -16,7 +16,7 @@
 #
 # Keys not given here take the defaults listed in pipelines/config.py (SCHEMA).
 preset: tiny
-dataset: icbinprinted      # the printed stand-ins: the plain carton does not learn on 2 cores (docs/experiments.md)
+dataset: icbin             # no BOP root: the printed stand-ins (the plain carton does not learn on 2 cores)
 bop_path: null
 device: auto
 

@@ -8,7 +8,11 @@ camera: {file: camera.json, fx: 550.0, fy: 540.0, cx: 316.0, cy: 244.0, width: 6
 test: {split: test, targets: test_targets_bop19.json, depth_range_mm: [454.56, 1076.29], elevation_deg: [-59.0, 90.0]}
 models_dir: models
 models_eval_dir: models_eval
-builtin_models: icbin/models
+# Without a BOP root (or under one whose icbin/models is a copy of them): the printed built-in
+# stand-ins (assets/icbinprinted/models, the rung icbinprinted), whose models_info lists no
+# symmetries; symmetric_obj_ids above is the real dataset's. The printed carton learns on 2 cores
+# where the plain one does not (docs/experiments.md); the plain ones are icbinplain.
+builtin_models: icbinprinted/models
 recipe:
   scene: bin
   instances: [15, 25]

@@ -7,3 +7,6 @@ name: icbinnocs
 title: IC-BIN, colour-coded (NOCS) built-in stand-ins (dltpose)
 symmetric_obj_ids: []
 builtin_models: icbinnocs/models
+# Drawn unshaded (by both renderers): every target pixel's colour is its surface point's NOCS
+# coordinate as it is, so the input holds the target exactly and only the loop can fail to learn it.
+recipe: {unlit_targets: true}

@@ -580,6 +580,17 @@ class BlenderRenderer:
             bsdf.inputs["Emission Strength"].default_value = float(mat.emission_strength)
         else:
             bsdf.inputs["Emission Strength"].default_value = 0.0
+        if mat.unlit:
+            # The colour as it is: an emission of the base colour (what feeds the BSDF's) of
+            # strength 1, which the Standard view transform writes back as the same sRGB.
+            emit = nodes.new("ShaderNodeEmission")
+            emit.inputs["Strength"].default_value = 1.0
+            feed = bsdf.inputs["Base Color"].links
+            if feed:
+                links.new(feed[0].from_socket, emit.inputs["Color"])
+            else:
+                emit.inputs["Color"].default_value = (*base, 1.0)
+            links.new(emit.outputs["Emission"], nodes.get("Material Output").inputs["Surface"])
         return m
 
     def _new_light(self, light: Light, name: str, coll):

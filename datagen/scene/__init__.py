@@ -76,6 +76,7 @@ class Material:
     pbr: PbrTextureSet | None = None
     emission: tuple[float, float, float] | None = None   # emissive colour (area-light planes)
     emission_strength: float = 0.0
+    unlit: bool = False     # the surface shows its colour (base, vertex or texture) as it is: no shading
 
 
 @dataclass

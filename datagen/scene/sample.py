@@ -199,7 +199,8 @@ def sample_scene(source: DatasetSource, scene_id: int, seed: int,
             # grey is what a model without colours is drawn in (the renderers fall back to it).
             grey = float(rng.uniform(0.3, 0.9))
             mat = Material(base_color=(grey, grey, grey), roughness=float(rng.uniform(0.0, 1.0)),
-                           specular=float(rng.uniform(0.0, 1.0)), use_vertex_colors=True)
+                           specular=float(rng.uniform(0.0, 1.0)), use_vertex_colors=True,
+                           unlit=recipe.unlit_targets)
             objects.append(SceneObject(f"obj_{obj_id:06d}_{len(objects):03d}", "target", pose(R, t), mat,
                                        obj_id=obj_id, mesh_path=source.model_path(obj_id),
                                        mass_kg=float(np.clip(diam[obj_id] / 1000.0, 0.05, 1.0))))

@@ -17,15 +17,15 @@ them are not comparable with BOP's.
 The objects come in three rungs of appearance, each a dataset preset of its own, with the same
 geometry (same surface, bounding box, frame and object ids) and only the colours changed:
 
-* ``plain`` (presets ``icbin`` and its alias ``icbinplain``, ``assets/icbin/models``): the
-  stand-ins above, the cup in one colour (continuously symmetric about z), the carton with its
-  linear gradient.
+* ``plain`` (preset ``icbinplain``, ``assets/icbin/models``): the stand-ins above, the cup in one
+  colour (continuously symmetric about z), the carton with its linear gradient.
 * ``nocs`` (preset ``icbinnocs``, ``assets/icbinnocs/models``): colour-coded. Every vertex is
   coloured by its NOCS coordinate (:func:`dltpose.geometry.dense_maps.nocs`, from the model's
   models_info bounding box): ``sRGB = round(255 * (v - bbox_min) / bbox_size)`` per axis (x red,
   y green, z blue), so the bbox's min corner is black and its max corner white. The colour is the
   training target itself: the sanity rung that any working training loop learns in minutes.
-* ``printed`` (preset ``icbinprinted``, ``assets/icbinprinted/models``): a seeded procedural
+* ``printed`` (preset ``icbinprinted``, and ``icbin`` without a BOP root: the default stand-ins,
+  which learn on 2 cores where the plain ones do not; ``assets/icbinprinted/models``): a seeded procedural
   print that breaks every symmetry, as a real carton's print does: a solid (3-D) colour field of
   the model point (:func:`print_colors`), a base colour under tilted stripes and soft-edged blobs
   of distinct colours with features of 10-30 mm, deterministic from ``PRINT_SEED``.
@@ -56,7 +56,7 @@ from typing import Sequence
 import numpy as np
 
 from dltpose.bop.layout import model_path, models_info_path
-from dltpose.assets import ASSETS_DIR, ICBIN_MODELS_DIR
+from dltpose.assets import ASSETS_DIR, ICBIN_PLAIN_MODELS_DIR
 from dltpose.bop.models_info import ContinuousSymmetry, ModelInfo, save_models_info
 from dltpose.bop.ply import Mesh, write_ply
 from dltpose.cli import run_cli
@@ -237,7 +237,7 @@ def _finish(v: np.ndarray, f: np.ndarray, color: tuple[int, int, int]) -> Mesh:
 # The rungs: the same meshes, coloured by their NOCS coordinate or by a seeded print
 
 RUNGS = ("plain", "nocs", "printed")
-RUNG_MODELS_DIRS = {"plain": ICBIN_MODELS_DIR, "nocs": ASSETS_DIR / "icbinnocs" / "models",
+RUNG_MODELS_DIRS = {"plain": ICBIN_PLAIN_MODELS_DIR, "nocs": ASSETS_DIR / "icbinnocs" / "models",
                     "printed": ASSETS_DIR / "icbinprinted" / "models"}
 MAX_EDGE_MM = 4.0            # the coloured rungs' longest edge: the size of one vertex colour's patch
 PRINT_SEED = 280_2024        # the print's seed (object id appended): change it and the print changes
@@ -402,7 +402,7 @@ _OBJECT_NAMES = {1: "coffee cup", 2: "juice carton"}
 _RUNG_NOTES = {"nocs": "vertex colours = round(255 * NOCS)", "printed": f"seeded print (seed {PRINT_SEED})"}
 
 
-def write_icbin_models(out_dir: str | Path = ICBIN_MODELS_DIR, rung: str = "plain") -> Path:
+def write_icbin_models(out_dir: str | Path = ICBIN_PLAIN_MODELS_DIR, rung: str = "plain") -> Path:
     """Write ``obj_000001.ply``, ``obj_000002.ply`` and ``models_info.json`` of ``rung`` into
     ``out_dir`` (the plain rung's models_info records the cup's symmetry; the others none)."""
     out_dir = Path(out_dir)
@@ -426,7 +426,7 @@ def write_rung_models_eval(models_dir: Path, plain_eval_dir: Path) -> Path:
     import shutil
 
     from dltpose.datasets.models_eval import ensure_models_eval, models_eval_dir
-    ensure_models_eval(ICBIN_MODELS_DIR, plain_eval_dir)     # made there when missing
+    ensure_models_eval(ICBIN_PLAIN_MODELS_DIR, plain_eval_dir)     # made there when missing
     ev = models_eval_dir(models_dir.parent)
     ev.mkdir(parents=True, exist_ok=True)
     for obj_id in (1, 2):
@@ -450,7 +450,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.out and rung == "all":
         ap.error("--out takes one rung: add --rung plain, nocs or printed")
     from dltpose.datasets.models_eval import ensure_models_eval, models_eval_dir
-    plain_eval = models_eval_dir(ICBIN_MODELS_DIR.parent)
+    plain_eval = models_eval_dir(ICBIN_PLAIN_MODELS_DIR.parent)
     for r in (RUNGS if rung == "all" else (rung,)):
         out = write_icbin_models(args.out or RUNG_MODELS_DIRS[r], r)
         ev = models_eval_dir(out.parent)

@@ -41,6 +41,7 @@ class SceneRecipe:
     room_size_mm: float = 2000.0                          # side of the square room (tabletop scenes)
     min_visible: int = 1                                  # target instances a frame must show ...
     min_visib_fract: float = 0.1                          # ... with at least this visible fraction
+    unlit_targets: bool = False                           # targets show their colours unshaded (the NOCS rung)
 
 
 @dataclass(frozen=True)
@@ -140,6 +141,9 @@ def parse_recipe(d: Any, path: Path) -> SceneRecipe:
     dup = d.get("duplicates", r.duplicates)
     if not isinstance(dup, bool):
         raise ConfigError(path, "recipe.duplicates", f"expected true or false, got {dup!r}")
+    unlit = d.get("unlit_targets", r.unlit_targets)
+    if not isinstance(unlit, bool):
+        raise ConfigError(path, "recipe.unlit_targets", f"expected true or false, got {unlit!r}")
     radius = _pair(d.get("camera_radius_m", r.camera_radius_m), path, "recipe.camera_radius_m", float)
     if radius[0] <= 0:
         raise ConfigError(path, "recipe.camera_radius_m", "camera distances must be positive (metres)")
@@ -152,7 +156,7 @@ def parse_recipe(d: Any, path: Path) -> SceneRecipe:
     if inst[1] < 1:
         raise ConfigError(path, "recipe.instances", "a scene needs at least one object instance")
     return SceneRecipe(
-        scene=scene, instances=inst, duplicates=dup,
+        scene=scene, instances=inst, duplicates=dup, unlit_targets=unlit,
         distractors=_pair(d.get("distractors", r.distractors), path, "recipe.distractors", int),
         camera_radius_m=radius, camera_elevation_deg=elev,
         frames_per_scene=as_int(d.get("frames_per_scene", r.frames_per_scene), path, "recipe.frames_per_scene", 1),

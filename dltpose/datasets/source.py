@@ -8,8 +8,11 @@
 The BOP root comes from ``bop_path`` (the CLIs' ``--bop-path``) or the ``BOP_PATH`` environment
 variable. A variant preset (one that ``extends`` another, e.g. the IC-BIN rungs ``icbinnocs``) is
 no BOP dataset: under a root it reads ``ROOT/NAME/models`` when that holds models (generated data
-carries a copy), else its built-in models, as without a root. Everything returned is in BOP
-units: models in mm, camera K in px.
+carries a copy), else its built-in models, as without a root. ``icbin`` without a root means the
+printed stand-ins (the rung ``icbinprinted``; ``icbinplain`` names the plain ones). A preset's
+``symmetric_obj_ids`` are the real dataset's; where the models are the built-in stand-ins (or a
+copy of them: the same models_info.json bytes) their own models_info says which are symmetric.
+Everything returned is in BOP units: models in mm, camera K in px.
 
 Opening checks the dataset: every object has a model and a models_info entry; every symmetry
 models_info lists maps the model onto itself (:func:`dltpose.datasets.symmetry_check.check_symmetries`,
@@ -19,7 +22,7 @@ name only gets a note: models_info is what training and evaluation use).
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from dltpose.bop.camera import load_camera
@@ -38,8 +41,9 @@ _noticed: set[str] = set()
 
 @dataclass(frozen=True)
 class DatasetSource:
-    """Where a dataset's data lives. ``dataset_dir`` is ``ROOT/NAME`` (None for built-in models);
-    ``models_dir`` holds ``obj_OBJID.ply`` in mm; ``builtin`` says the models are stand-ins;
+    """Where a dataset's data lives. ``dataset_dir`` is ``ROOT/NAME`` (None for built-in models
+    without a root); ``models_dir`` holds ``obj_OBJID.ply`` in mm; ``builtin`` says the models are
+    the built-in stand-ins (or a byte-identical copy of their models_info under a root);
     ``symmetry_checks`` each object's listed symmetries as measured on its model
     (:mod:`dltpose.datasets.symmetry_check`; empty when ``DLTPOSE_TRUST_SYMMETRIES`` is set)."""
     preset: DatasetPreset
@@ -136,7 +140,23 @@ def _builtin(preset: DatasetPreset, why: str) -> DatasetSource:
         note(f"{preset.title.split(' (')[0]}: {why}, so using the built-in stand-in models in "
              f"{preset.builtin_models}; {real}")
     infos = load_models_info(models_info_path(preset.builtin_models))
-    return _checked(preset, None, preset.builtin_models, infos, builtin=True)
+    return _checked(_as_stand_ins(preset, infos), None, preset.builtin_models, infos, builtin=True)
+
+
+def _as_stand_ins(preset: DatasetPreset, infos: dict[int, ModelInfo]) -> DatasetPreset:
+    """The preset with the symmetric ids of its built-in stand-ins' models_info: a preset's
+    ``symmetric_obj_ids`` are the real dataset's (IC-BIN's cup), and the stand-ins may break them
+    (``icbin``'s printed cup is not symmetric)."""
+    return replace(preset, symmetric_obj_ids=tuple(i for i in preset.obj_ids if i in infos and infos[i].is_symmetric))
+
+
+def _is_stand_in_copy(preset: DatasetPreset, models_dir: Path) -> bool:
+    """Whether ``models_dir`` holds a copy of the preset's built-in stand-ins (generated data
+    carries one): its models_info.json is byte for byte the built-in one."""
+    if preset.builtin_models is None:
+        return False
+    mine, theirs = models_info_path(models_dir), models_info_path(preset.builtin_models)
+    return mine.is_file() and mine.read_bytes() == theirs.read_bytes()
 
 
 def open_dataset(name: str, bop_path: str | Path | None = None) -> DatasetSource:
@@ -171,6 +191,9 @@ def open_dataset(name: str, bop_path: str | Path | None = None) -> DatasetSource
         cam_file = dataset_dir / preset.camera_file
         if cam_file.is_file():
             preset = with_camera(preset, load_camera(cam_file))
+        if _is_stand_in_copy(preset, models_dir):
+            infos = _models_info(models_dir)
+            return _checked(_as_stand_ins(preset, infos), dataset_dir, models_dir, infos, builtin=True)
     else:
         models_dir = dataset_dir / "models"
         ids = model_ids(models_dir)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, fields
+from statistics import NormalDist
 
 import cv2
 import numpy as np
@@ -40,29 +41,44 @@ def _hue_matrix64(angle_deg: float) -> np.ndarray:
     return np.array([[d, o - r, o + r], [o + r, d, o - r], [o - r, o + r, d]])
 
 
+def colour_maps(means: np.ndarray, factors: np.ndarray) -> np.ndarray:
+    """(n, 3, 4) float32 affine colour maps ``T`` (``x' = T[:, :3] x + T[:, 3]`` per pixel) of
+    :func:`adjust_colour` for n images with per-channel means ``means`` (n, 3) and ``factors``
+    (n, 4): brightness, contrast, saturation, hue_deg. The four steps are linear in the pixel but
+    for the contrast's mean, so they are one (3, 3) matrix and one offset:
+    ``x' = c b x A + (1 - c) m 1^T A`` with ``m`` the mean luma of ``b x`` and
+    ``A = (s I + (1 - s) L 1^T) H^T`` (L the luma weights, H the hue rotation)."""
+    luma = _LUMA.astype(np.float64)
+    out = np.empty((len(factors), 3, 4), dtype=np.float32)
+    for k, ((b, c, s, h), mean) in enumerate(zip(np.asarray(factors, np.float64), np.asarray(means, np.float64))):
+        A = s * np.eye(3) + (1.0 - s) * np.outer(luma, np.ones(3))
+        if h != 0.0:
+            A = A @ _hue_matrix64(h).T
+        offset = np.zeros(3)
+        if c != 1.0:
+            offset = (1.0 - c) * (b * float(np.dot(luma, mean))) * A.sum(axis=0)
+        out[k, :, :3] = (c * b * A).T
+        out[k, :, 3] = offset
+    return out
+
+
+def _apply_colour(x: np.ndarray, T: np.ndarray) -> np.ndarray:
+    """(n, H, W, 3) float32 images ``x`` mapped by ``T`` (n, 3, 4) and clipped to [0, 1] (new array)."""
+    n = len(x)
+    flat = np.matmul(x.reshape(n, -1, 3), T[:, :, :3].transpose(0, 2, 1))
+    flat += T[:, None, :, 3]
+    return _clip01(flat.reshape(x.shape))
+
+
 def adjust_colour(rgb: np.ndarray, brightness: float = 1.0, contrast: float = 1.0, saturation: float = 1.0,
                   hue_deg: float = 0.0) -> np.ndarray:
     """Deterministic colour change of (H, W, 3) RGB in [0, 1], clipped to [0, 1]: multiply by
     ``brightness``; blend with the image's mean luma by ``contrast``; blend each pixel with its
-    luma by ``saturation``; rotate hue by ``hue_deg`` (:func:`hue_matrix`). All 1/0 = identity.
-
-    The four steps are linear in the pixel but for the contrast's mean, so they run as one
-    (3, 3) matrix and one offset: ``x' = c b x A + (1 - c) m 1^T A`` with ``m`` the mean luma of
-    ``b x`` and ``A = (s I + (1 - s) L 1^T) H^T`` (L the luma weights, H the hue rotation)."""
-    x = np.asarray(rgb, dtype=np.float32)
-    b, c, s = float(brightness), float(contrast), float(saturation)
-    A = s * np.eye(3) + (1.0 - s) * np.outer(_LUMA.astype(np.float64), np.ones(3))
-    if hue_deg != 0.0:
-        A = A @ _hue_matrix64(hue_deg).T
-    offset = np.zeros(3)
-    if c != 1.0:
-        means = cv2.mean(np.ascontiguousarray(x))[:3]              # per channel, float64
-        m = b * float(np.dot(_LUMA.astype(np.float64), means))
-        offset = (1.0 - c) * m * A.sum(axis=0)
-    # One affine map per pixel, dst = T [r, g, b, 1]^T with T = [(c b A)^T | offset].
-    T = np.concatenate([(c * b * A).T, offset[:, None]], axis=1).astype(np.float32)
-    out = cv2.transform(np.ascontiguousarray(x).reshape(-1, 1, 3), T).reshape(x.shape)
-    return _clip01(out)
+    luma by ``saturation``; rotate hue by ``hue_deg`` (:func:`hue_matrix`). All 1/0 = identity
+    (:func:`colour_maps`)."""
+    x = np.ascontiguousarray(rgb, dtype=np.float32)
+    means = np.array([cv2.mean(x)[:3]])
+    return _apply_colour(x[None], colour_maps(means, np.array([[brightness, contrast, saturation, hue_deg]])))[0]
 
 
 def _clip01(x: np.ndarray) -> np.ndarray:
@@ -75,16 +91,28 @@ def _clip01(x: np.ndarray) -> np.ndarray:
 def colour_jitter(rgb: np.ndarray, rng: np.random.Generator, brightness: float = 0.3, contrast: float = 0.3,
                   saturation: float = 0.3, hue_deg: float = 8.0) -> np.ndarray:
     """:func:`adjust_colour` with factors drawn uniformly in [1 - b, 1 + b] (hue in +- hue_deg)."""
+    return adjust_colour(rgb, *_draw_colour(rng, brightness, contrast, saturation, hue_deg))
+
+
+def _draw_colour(rng: np.random.Generator, brightness: float, contrast: float, saturation: float,
+                 hue_deg: float) -> tuple[float, float, float, float]:
     spread = np.array([brightness, contrast, saturation, hue_deg], dtype=np.float64)
-    b, c, s, h = (float(v) for v in rng.uniform(np.array([1, 1, 1, 0]) - spread, np.array([1, 1, 1, 0]) + spread))
-    return adjust_colour(rgb, b, c, s, h)
+    lo, hi = np.array([1, 1, 1, 0]) - spread, np.array([1, 1, 1, 0]) + spread
+    return tuple(float(v) for v in rng.uniform(lo, hi))
 
 
 def gaussian_blur(rgb: np.ndarray, rng: np.random.Generator, max_sigma_px: float = 1.0) -> np.ndarray:
     """Gaussian blur with sigma drawn uniformly in [0.2, max_sigma_px] px (kernel 2 ceil(3 sigma) + 1)."""
-    sigma = float(rng.uniform(min(0.2, max_sigma_px), max_sigma_px))
+    return _blur(np.asarray(rgb, dtype=np.float32), _draw_blur(rng, max_sigma_px))
+
+
+def _draw_blur(rng: np.random.Generator, max_sigma_px: float) -> float:
+    return float(rng.uniform(min(0.2, max_sigma_px), max_sigma_px))
+
+
+def _blur(rgb: np.ndarray, sigma: float) -> np.ndarray:
     k = 2 * int(np.ceil(3 * sigma)) + 1
-    return cv2.GaussianBlur(np.asarray(rgb, dtype=np.float32), (k, k), sigma, borderType=cv2.BORDER_REFLECT)
+    return cv2.GaussianBlur(rgb, (k, k), sigma, borderType=cv2.BORDER_REFLECT)
 
 
 def standard_normal(rng: np.random.Generator, shape: tuple[int, ...], bank: np.ndarray | None = None) -> np.ndarray:
@@ -93,11 +121,25 @@ def standard_normal(rng: np.random.Generator, shape: tuple[int, ...], bank: np.n
     offset drawn from ``rng`` (a copy): one draw instead of one per value, which on a crop is
     most of an augmentation's cost. A run is i.i.d. normal; runs of different samples overlap
     with probability about run length / bank length."""
+    return _normals([_draw_normal(rng, shape, bank)], shape, bank)[0]
+
+
+def _draw_normal(rng: np.random.Generator, shape: tuple[int, ...], bank: np.ndarray | None) -> int | np.ndarray:
+    """What :func:`standard_normal` draws: a bank offset, or the values themselves (no bank, or a
+    run longer than it)."""
     n = int(np.prod(shape))
     if bank is None or n > len(bank):
         return rng.standard_normal(size=shape, dtype=np.float32)
-    start = int(rng.integers(0, len(bank) - n + 1))
-    return bank[start:start + n].reshape(shape).copy()
+    return int(rng.integers(0, len(bank) - n + 1))
+
+
+def _normals(sources: list, shape: tuple[int, ...], bank: np.ndarray | None) -> np.ndarray:
+    """(len(sources), *shape) float32 normal values of :func:`_draw_normal`'s draws: bank runs
+    are gathered at once."""
+    n = int(np.prod(shape))
+    if all(isinstance(v, int) for v in sources):
+        return bank[np.add.outer(np.asarray(sources, dtype=np.int64), np.arange(n))].reshape(len(sources), *shape)
+    return np.stack([bank[v:v + n].reshape(shape) if isinstance(v, int) else v for v in sources])
 
 
 def normal_bank(size: int = 1 << 20, seed: int = 0) -> np.ndarray:
@@ -110,9 +152,19 @@ def pixel_noise(rgb: np.ndarray, rng: np.random.Generator, max_sigma: float = 0.
     """Additive Gaussian noise, sigma drawn uniformly in [0, max_sigma] (RGB units), clipped to [0, 1]
     (normal values from ``rng`` or ``bank``: :func:`standard_normal`)."""
     x = np.asarray(rgb, dtype=np.float32)
-    sigma = np.float32(rng.uniform(0.0, max_sigma))
-    noise = standard_normal(rng, x.shape, bank)
-    noise *= sigma
+    sigma, normal = _draw_noise(rng, x.shape, max_sigma, bank)
+    return _noisy_rgb(x[None], np.array([sigma], np.float32), _normals([normal], x.shape, bank))[0]
+
+
+def _draw_noise(rng: np.random.Generator, shape: tuple[int, ...], max_sigma: float,
+                bank: np.ndarray | None) -> tuple[float, int | np.ndarray]:
+    sigma = float(np.float32(rng.uniform(0.0, max_sigma)))
+    return sigma, _draw_normal(rng, shape, bank)
+
+
+def _noisy_rgb(x: np.ndarray, sigma: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """(n, ...) float32 ``x + sigma * normal`` clipped to [0, 1]; ``sigma`` (n,)."""
+    noise = normal * sigma.reshape((-1,) + (1,) * (normal.ndim - 1))
     noise += x
     return _clip01(noise)
 
@@ -120,16 +172,22 @@ def pixel_noise(rgb: np.ndarray, rng: np.random.Generator, max_sigma: float = 0.
 # --- depth ----------------------------------------------------------------------------------------
 
 def depth_edges(depth_mm: np.ndarray, jump_mm: float) -> np.ndarray:
-    """(H, W) bool: pixels with depth whose 4-neighbour differs by more than ``jump_mm`` (or has
-    none, i.e. depth 0); beyond the border the edge pixels repeat."""
+    """(..., H, W) bool: pixels with depth whose 4-neighbour differs by more than ``jump_mm`` (or has
+    none, i.e. depth 0); beyond each image's border its edge pixels repeat."""
     d = np.asarray(depth_mm, dtype=np.float32)
+    H, W = d.shape[-2:]
+    stack = d.reshape(-1, H, W)
     # The largest and smallest of the 3 x 3 cross (the pixel and its 4 neighbours): the pixel
     # itself adds nothing to "a neighbour differs by more than jump_mm" (jump_mm >= 0), and a
-    # neighbour <= 0 is the smallest of the cross when the pixel has depth.
+    # neighbour <= 0 is the smallest of the cross when the pixel has depth. A stack of images is
+    # one tall image with each one's first and last rows repeated above and below it, so that no
+    # image sees its neighbour's rows.
+    tall = np.concatenate([stack[:, :1], stack, stack[:, -1:]], axis=1).reshape(-1, W)
     cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
-    hi = cv2.dilate(d, cross, borderType=cv2.BORDER_REPLICATE)
-    lo = cv2.erode(d, cross, borderType=cv2.BORDER_REPLICATE)
-    return (d > 0) & ((hi - d > jump_mm) | (d - lo > jump_mm) | (lo <= 0))
+    hi = cv2.dilate(tall, cross, borderType=cv2.BORDER_REPLICATE).reshape(-1, H + 2, W)[:, 1:-1]
+    lo = cv2.erode(tall, cross, borderType=cv2.BORDER_REPLICATE).reshape(-1, H + 2, W)[:, 1:-1]
+    edges = (stack > 0) & ((hi - stack > jump_mm) | (stack - lo > jump_mm) | (lo <= 0))
+    return edges.reshape(d.shape)
 
 
 def depth_noise(depth_mm: np.ndarray, rng: np.random.Generator, sigma_mm: float = 1.5,
@@ -139,13 +197,36 @@ def depth_noise(depth_mm: np.ndarray, rng: np.random.Generator, sigma_mm: float 
     ``edge_dropout``. Pixels without depth stay 0; results are clamped to >= 0. Normal values
     from ``rng`` or ``bank`` (:func:`standard_normal`)."""
     d = np.asarray(depth_mm, dtype=np.float32)
-    valid = d > 0
-    sigma = np.float32(rng.uniform(0.0, sigma_mm))
-    noise = standard_normal(rng, d.shape, bank)
-    noise *= sigma
-    drop = depth_edges(d, float(edge_jump_mm)) & (rng.random(d.shape, dtype=np.float32) < edge_dropout)
+    sigma, normal, coin = _draw_depth_noise(rng, d.shape, sigma_mm, bank)
+    return _noisy_depth(d[None], np.array([sigma], np.float32), _normals([normal], d.shape, bank),
+                        _normals([coin], d.shape, bank) < _normal_quantile(edge_dropout), edge_jump_mm)[0]
+
+
+def _draw_depth_noise(rng: np.random.Generator, shape: tuple[int, ...], sigma_mm: float,
+                      bank: np.ndarray | None) -> tuple[float, int | np.ndarray, int | np.ndarray]:
+    """Sigma, the noise's normal values and the edge-dropout coins' (:func:`_draw_normal`: a pixel
+    drops where its coin's normal value is below the dropout's quantile, probability p)."""
+    sigma = float(np.float32(rng.uniform(0.0, sigma_mm)))
+    return sigma, _draw_normal(rng, shape, bank), _draw_normal(rng, shape, bank)
+
+
+def _normal_quantile(p: float) -> float:
+    """The standard normal's p-quantile (-inf for p <= 0, inf for p >= 1)."""
+    if p <= 0:
+        return -math.inf
+    if p >= 1:
+        return math.inf
+    return NormalDist().inv_cdf(float(p))
+
+
+def _noisy_depth(d: np.ndarray, sigma: np.ndarray, normal: np.ndarray, drop_coin: np.ndarray,
+                 edge_jump_mm: float) -> np.ndarray:
+    """(n, H, W) float32: ``d`` + ``sigma`` (n,) x ``normal`` where d > 0, clamped to >= 0, 0 where
+    d is 0 and at depth edges where ``drop_coin`` (n, H, W) bool is set."""
+    noise = normal * sigma[:, None, None]
+    drop = depth_edges(d, float(edge_jump_mm)) & drop_coin
     noise += d
-    out = np.where(valid, np.maximum(noise, 0.0), 0.0).astype(np.float32)
+    out = np.where(d > 0, np.maximum(noise, 0.0), 0.0).astype(np.float32)
     out[drop] = 0.0
     return out
 
@@ -155,15 +236,29 @@ def depth_holes(depth_mm: np.ndarray, rng: np.random.Generator, max_holes: int =
     """Set 1..max_holes random elliptical blobs to 0 (missing depth); radii up to ``max_radius_frac``
     of the image's larger side. Other pixels are unchanged."""
     d = np.array(depth_mm, dtype=np.float32)
-    H, W = d.shape
-    hole = np.zeros((H, W), dtype=np.uint8)
+    _punch_holes(d, _draw_holes(rng, d.shape, max_holes, max_radius_frac))
+    return d
+
+
+def _draw_holes(rng: np.random.Generator, shape: tuple[int, int], max_holes: int,
+                max_radius_frac: float) -> tuple[tuple[int, int, int, int, float], ...]:
+    """(centre x, centre y, semi-axis x, semi-axis y px, angle deg) of each hole."""
+    H, W = shape
     r_max = max(1.0, max_radius_frac * max(H, W))
+    holes = []
     for _ in range(int(rng.integers(1, max_holes + 1))):
         cx, cy = float(rng.uniform(0, W)), float(rng.uniform(0, H))
         ax = (max(1, int(rng.uniform(1, r_max))), max(1, int(rng.uniform(1, r_max))))
-        cv2.ellipse(hole, (int(cx), int(cy)), ax, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        holes.append((int(cx), int(cy), ax[0], ax[1], float(rng.uniform(0, 180))))
+    return tuple(holes)
+
+
+def _punch_holes(d: np.ndarray, holes: tuple[tuple[int, int, int, int, float], ...]) -> None:
+    """Set the ellipses ``holes`` of (H, W) float32 ``d`` to 0, in place."""
+    hole = np.zeros(d.shape, dtype=np.uint8)
+    for cx, cy, ax, ay, angle in holes:
+        cv2.ellipse(hole, (cx, cy), (ax, ay), angle, 0, 360, 1, -1)
     d[hole > 0] = 0.0
-    return d
 
 
 # --- mask and box ---------------------------------------------------------------------------------
@@ -267,25 +362,89 @@ class Augmenter:
         c = self.config
         return jitter_box(box, rng, c.box_shift, c.box_scale) if rng.random() < c.p_box else box
 
+    def draw(self, rng: np.random.Generator, shape: tuple[int, int], mask_any: bool = True) -> "CropDraw":
+        """What :meth:`apply` does to one (H, W) = ``shape`` crop, drawn from ``rng`` in a fixed
+        order (each op's coin, then each applied op's values, as :meth:`__call__` draws them);
+        ``mask_any``: whether the crop's input mask has a pixel (an empty one is not morphed)."""
+        c = self.config
+        coins = rng.random(6)
+        H, W = shape
+        d = {}
+        if coins[0] < c.p_mask and mask_any:
+            d["morph_px"] = int(rng.integers(-int(c.mask_max_px), int(c.mask_max_px) + 1))
+        if coins[1] < c.p_colour:
+            d["colour"] = _draw_colour(rng, c.brightness, c.contrast, c.saturation, c.hue_deg)
+        if coins[2] < c.p_blur:
+            d["blur_sigma_px"] = _draw_blur(rng, c.blur_max_sigma_px)
+        if coins[3] < c.p_noise:
+            d["noise"] = _draw_noise(rng, (H, W, 3), c.noise_max_sigma, self.bank)
+        if coins[4] < c.p_depth_noise:
+            d["depth_noise"] = _draw_depth_noise(rng, (H, W), c.depth_sigma_mm, self.bank)
+        if coins[5] < c.p_depth_holes:
+            d["holes"] = _draw_holes(rng, (H, W), int(c.depth_max_holes), c.depth_hole_radius_frac)
+        return CropDraw(**d)
+
+    def apply(self, rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray, draws: list["CropDraw"]
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """n crops augmented in place: ``rgb`` (n, H, W, 3) float32 [0, 1], ``depth_mm`` (n, H, W)
+        float32 mm, input ``mask`` (n, H, W) bool (C-contiguous arrays, returned), crop k as
+        ``draws[k]`` says. Each crop's result is that of the ops in the order mask, colour, blur,
+        pixel noise, depth noise, depth holes; an op runs once over all the crops it applies to."""
+        c = self.config
+        depth = depth_mm
+        for a, dtype in ((rgb, np.float32), (depth, np.float32), (mask, np.bool_)):
+            if a.dtype != dtype or not a.flags.c_contiguous:
+                raise ValueError(f"Augmenter.apply works in place on C-contiguous {np.dtype(dtype)} arrays, "
+                                 f"got {a.dtype}")
+        if len(draws) != len(rgb):
+            raise ValueError(f"{len(rgb)} crops and {len(draws)} draws")
+        for k, d in enumerate(draws):
+            if d.morph_px is not None:
+                mask[k] = morph_mask(mask[k], d.morph_px)
+        sel = [k for k, d in enumerate(draws) if d.colour is not None]
+        if sel:
+            means = np.array([cv2.mean(rgb[k])[:3] for k in sel])         # float64, as fast as it gets
+            rgb[sel] = _apply_colour(rgb[sel], colour_maps(means, np.array([draws[k].colour for k in sel])))
+        for k, d in enumerate(draws):
+            if d.blur_sigma_px is not None:
+                rgb[k] = _blur(rgb[k], d.blur_sigma_px)
+        sel = [k for k, d in enumerate(draws) if d.noise is not None]
+        if sel:
+            sigma = np.array([draws[k].noise[0] for k in sel], np.float32)
+            rgb[sel] = _noisy_rgb(rgb[sel], sigma, _normals([draws[k].noise[1] for k in sel], rgb.shape[1:], self.bank))
+        sel = [k for k, d in enumerate(draws) if d.depth_noise is not None]
+        if sel:
+            sigma = np.array([draws[k].depth_noise[0] for k in sel], np.float32)
+            normal = _normals([draws[k].depth_noise[1] for k in sel], depth.shape[1:], self.bank)
+            coin = _normals([draws[k].depth_noise[2] for k in sel], depth.shape[1:], self.bank)
+            drop = coin < _normal_quantile(c.depth_edge_dropout)
+            depth[sel] = _noisy_depth(depth[sel], sigma, normal, drop, c.depth_edge_jump_mm)
+        for k, d in enumerate(draws):
+            if d.holes is not None:
+                _punch_holes(depth[k], d.holes)
+        return rgb, depth, mask
+
     def __call__(self, rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray, rng: np.random.Generator
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Augmented copies of a crop's ``rgb`` (S, S, 3) float32 [0, 1], ``depth_mm`` (S, S) float32
-        mm and input ``mask`` (S, S) bool."""
-        c = self.config
-        coins = rng.random(6)
-        rgb = np.array(rgb, dtype=np.float32)
-        depth = np.array(depth_mm, dtype=np.float32)
-        mask = np.array(mask, dtype=bool)
-        if coins[0] < c.p_mask and mask.any():
-            mask = random_morph(mask, rng, int(c.mask_max_px))
-        if coins[1] < c.p_colour:
-            rgb = colour_jitter(rgb, rng, c.brightness, c.contrast, c.saturation, c.hue_deg)
-        if coins[2] < c.p_blur:
-            rgb = gaussian_blur(rgb, rng, c.blur_max_sigma_px)
-        if coins[3] < c.p_noise:
-            rgb = pixel_noise(rgb, rng, c.noise_max_sigma, self.bank)
-        if coins[4] < c.p_depth_noise:
-            depth = depth_noise(depth, rng, c.depth_sigma_mm, c.depth_edge_dropout, c.depth_edge_jump_mm, self.bank)
-        if coins[5] < c.p_depth_holes:
-            depth = depth_holes(depth, rng, int(c.depth_max_holes), c.depth_hole_radius_frac)
-        return rgb, depth, mask
+        mm and input ``mask`` (S, S) bool: :meth:`apply` of :meth:`draw` for one crop."""
+        m = np.array(mask, dtype=bool)
+        d = self.draw(rng, m.shape, bool(m.any()))
+        out = self.apply(np.array(rgb, dtype=np.float32)[None], np.array(depth_mm, dtype=np.float32)[None], m[None], [d])
+        return out[0][0], out[1][0], out[2][0]
+
+
+@dataclass(frozen=True)
+class CropDraw:
+    """One crop's augmentation as :meth:`Augmenter.draw` drew it; None: the op is not applied.
+    ``morph_px``: :func:`morph_mask`'s k; ``colour``: brightness, contrast, saturation, hue_deg
+    (:func:`adjust_colour`); ``blur_sigma_px``; ``noise``: sigma and the (H, W, 3) standard
+    normal values (a bank offset or the values: :func:`_draw_normal`); ``depth_noise``: sigma mm
+    and the (H, W) normal values of the noise and of the edge-dropout coins; ``holes``: :func:`depth_holes`' ellipses (centre x, y, semi-axes x, y px,
+    angle deg)."""
+    morph_px: int | None = None
+    colour: tuple[float, float, float, float] | None = None
+    blur_sigma_px: float | None = None
+    noise: tuple[float, int | np.ndarray] | None = None
+    depth_noise: tuple[float, int | np.ndarray, int | np.ndarray] | None = None
+    holes: tuple[tuple[int, int, int, int, float], ...] | None = None

@@ -114,13 +114,21 @@ def crop_indices(box: tuple[float, float, float], size: int, H: int, W: int,
 
 def apply_crop(image: np.ndarray, info: CropInfo, fill=0) -> np.ndarray:
     """The (S, S[, C]) crop of ``image`` (H, W[, C]), same dtype; pixels outside the image get ``fill``."""
+    return gather_crop(image, info.src_rows, info.src_cols, fill)
+
+
+def gather_crop(image: np.ndarray, rows: np.ndarray, cols: np.ndarray, fill=0) -> np.ndarray:
+    """(len(rows), len(cols)[, C]) pixels ``image[rows[i], cols[j]]`` of ``image`` (H, W[, C]), same
+    dtype; ``fill`` where a row or column is -1 (:class:`CropInfo`'s ``src_rows``, ``src_cols``)."""
     img = np.asarray(image)
-    r = np.clip(info.src_rows, 0, img.shape[0] - 1)
-    c = np.clip(info.src_cols, 0, img.shape[1] - 1)
+    r = np.clip(rows, 0, img.shape[0] - 1)
+    c = np.clip(cols, 0, img.shape[1] - 1)
     out = img.take(r, axis=0).take(c, axis=1)      # separable: two gathers, faster than one 2D gather
-    valid = info.valid
-    if not valid.all():
-        out[~valid] = fill
+    out_r, out_c = rows < 0, cols < 0
+    if out_r.any():
+        out[out_r] = fill
+    if out_c.any():
+        out[:, out_c] = fill
     return out
 
 
@@ -136,13 +144,14 @@ def backproject_xyz(depth_mm: np.ndarray, rows: np.ndarray, cols: np.ndarray, K:
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x, y, z) float64 camera-frame coordinates mm of original pixels (``cols``, ``rows``) at
     depths ``depth_mm`` (planar z, mm; the three broadcast together, e.g. (P,) each), with the
-    original image's ``K`` (3, 3) px."""
+    original image's ``K`` (3, 3) px; or with ``K`` (..., 3, 3), whose entries ``K[..., i, j]``
+    broadcast against the three (e.g. (P, 3, 3): each pixel its own image's K)."""
     z = np.asarray(depth_mm, dtype=np.float64)
     K = np.asarray(K, dtype=np.float64)
     v = np.asarray(rows, dtype=np.float64)
     u = np.asarray(cols, dtype=np.float64)
-    y = (v - K[1, 2]) * z / K[1, 1]
-    x = ((u - K[0, 2]) * z - K[0, 1] * y) / K[0, 0]
+    y = (v - K[..., 1, 2]) * z / K[..., 1, 1]
+    x = ((u - K[..., 0, 2]) * z - K[..., 0, 1] * y) / K[..., 0, 0]
     return x, y, z
 
 

@@ -17,6 +17,8 @@ Every channel is 0 outside the crop mask and where the crop leaves the image.
 """
 from __future__ import annotations
 
+from typing import Sequence
+
 import numpy as np
 
 from dltpose.errors import DltposeError
@@ -46,47 +48,80 @@ def xyz_channels(depth_crop_mm: np.ndarray, mask_crop: np.ndarray, info: CropInf
     """(3, S, S) float32: the camera-frame points (mm) of the crop's pixels in ``mask_crop`` with
     depth > 0, minus their per-axis median, over ``diameter_mm``, clipped to [-XYZ_CLIP, XYZ_CLIP];
     0 elsewhere. ``depth_crop_mm`` (S, S) planar z; ``K`` (3, 3) px of the original image."""
-    if not diameter_mm > 0:
-        raise DltposeError(f"the xyz input needs the object's diameter > 0 mm, got {diameter_mm}")
-    sel = np.asarray(mask_crop, dtype=bool) & (np.asarray(depth_crop_mm) > 0) & info.valid
-    out = np.zeros((3, *sel.shape), dtype=np.float32)
-    if not sel.any():
-        return out
-    rows, cols = np.nonzero(sel)
-    xyz = backproject_xyz(np.asarray(depth_crop_mm)[rows, cols], info.src_rows[rows], info.src_cols[cols], K)
-    for c, a in enumerate(xyz):
-        rel = (a - _median(a)) / float(diameter_mm)
-        np.maximum(rel, -XYZ_CLIP, out=rel)
-        np.minimum(rel, XYZ_CLIP, out=rel)
-        out[c, rows, cols] = rel
+    out = np.zeros((1, 3, *np.shape(mask_crop)), dtype=np.float32)
+    _xyz_into(out, 0, np.asarray(depth_crop_mm)[None], np.asarray(mask_crop, dtype=bool)[None], [info], [K],
+              [diameter_mm])
+    return out[0]
+
+
+def _xyz_into(out: np.ndarray, channel: int, depth_mm: np.ndarray, mask: np.ndarray, infos: Sequence[CropInfo],
+              Ks: Sequence[np.ndarray], diameters_mm: Sequence[float]) -> None:
+    """Write :func:`xyz_channels` of n crops into channels ``channel .. channel + 2`` of ``out``
+    (n, C, S, S) float32, C-contiguous: the selected pixels of all crops gathered at once, each
+    crop's back-projected and centred on its median (one partition), scattered back at once."""
+    for d in diameters_mm:
+        if not d > 0:
+            raise DltposeError(f"the xyz input needs the object's diameter > 0 mm, got {d}")
+    n, S, W = mask.shape
+    rows = np.stack([i.src_rows for i in infos])
+    cols = np.stack([i.src_cols for i in infos])
+    sel = mask & (depth_mm > 0) & (rows >= 0)[:, :, None] & (cols >= 0)[:, None, :]
+    flat = np.flatnonzero(sel)                              # crop by crop, row-major
+    plane = S * W
+    if not out.flags.c_contiguous:
+        raise ValueError("_xyz_into writes through a flat view: out must be C-contiguous")
+    o = out.reshape(-1)
+    for ch in range(3):
+        out[:, channel + ch] = 0.0
+    if not len(flat):
+        return
+    b, rc = np.divmod(flat, plane)
+    r, c = np.divmod(rc, W)
+    z, v, u = depth_mm.reshape(-1)[flat], rows.reshape(-1)[b * S + r], cols.reshape(-1)[b * W + c]
+    xyz = np.empty((3, len(flat)))
+    ends = np.cumsum(np.bincount(b, minlength=n))
+    for k in np.flatnonzero(np.diff(ends, prepend=0)):
+        sl = slice(ends[k - 1] if k else 0, ends[k])
+        vals = xyz[:, sl]
+        vals[0], vals[1], vals[2] = backproject_xyz(z[sl], v[sl], u[sl], Ks[k])
+        P = vals.shape[1]
+        lo, hi = (P - 1) // 2, P // 2
+        part = np.partition(vals, [lo, hi], axis=1)
+        vals -= (0.5 * (part[:, lo] + part[:, hi]))[:, None]   # np.median's (the middle two's mean)
+        vals /= float(diameters_mm[k])
+    np.clip(xyz, -XYZ_CLIP, XYZ_CLIP, out=xyz)
+    base = b * (out.shape[1] * plane) + rc
+    for ch in range(3):
+        o[base + (channel + ch) * plane] = xyz[ch]
+
+
+def encode_crops(rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray, infos: Sequence[CropInfo],
+                 Ks: Sequence[np.ndarray], diameters_mm: Sequence[float], mode: str) -> np.ndarray:
+    """The network inputs (n, C, S, S) float32 of n cropped samples: ``rgb`` (n, S, S, 3) float in
+    [0, 1], ``depth_mm`` (n, S, S) mm (0 = no measurement), ``mask`` (n, S, S) bool, crop k sampled
+    by ``infos[k]`` from an image with intrinsics ``Ks[k]`` (3, 3) px, its object's diameter
+    ``diameters_mm[k]``; C = :func:`input_channels` (``mode``)."""
+    m = np.asarray(mask, dtype=bool)
+    if check_input_mode(mode) == "minmax":
+        return np.stack([normalise_input(r, d, mk) for r, d, mk in zip(rgb, depth_mm, m)])
+    out = np.empty((len(m), 6, *m.shape[1:]), dtype=np.float32)
+    rgb_chw = out[:, :3]
+    rgb_chw[:] = np.asarray(rgb, dtype=np.float32).transpose(0, 3, 1, 2)
+    np.maximum(rgb_chw, 0.0, out=rgb_chw)
+    np.minimum(rgb_chw, 1.0, out=rgb_chw)
+    rgb_chw *= m[:, None]
+    _xyz_into(out, 3, np.asarray(depth_mm), m, infos, Ks, diameters_mm)
     return out
-
-
-def _median(a: np.ndarray) -> float:
-    """The median of a non-empty 1-D array, as np.median gives it (the mean of the two middle
-    values for an even count), by one partition."""
-    n = len(a)
-    lo, hi = (n - 1) // 2, n // 2
-    part = np.partition(a, [lo, hi])
-    return 0.5 * (part[lo] + part[hi])
 
 
 def encode_crop(rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray, info: CropInfo, K: np.ndarray,
                 diameter_mm: float, mode: str) -> np.ndarray:
     """The network input (C, S, S) float32 of cropped arrays: ``rgb`` (S, S, 3) float in [0, 1],
     ``depth_mm`` (S, S) mm (0 = no measurement), ``mask`` (S, S) bool, sampled by ``info`` from an
-    image with intrinsics ``K`` (3, 3) px; C = :func:`input_channels` (``mode``)."""
-    if check_input_mode(mode) == "minmax":
-        return normalise_input(rgb, depth_mm, mask)
-    m = np.asarray(mask, dtype=bool)
-    out = np.empty((6, *m.shape), dtype=np.float32)
-    rgb_chw = out[:3]
-    rgb_chw[:] = np.moveaxis(np.asarray(rgb, dtype=np.float32), -1, 0)
-    np.maximum(rgb_chw, 0.0, out=rgb_chw)
-    np.minimum(rgb_chw, 1.0, out=rgb_chw)
-    rgb_chw *= m[None]
-    out[3:] = xyz_channels(depth_mm, m, info, K, diameter_mm)
-    return out
+    image with intrinsics ``K`` (3, 3) px; C = :func:`input_channels` (``mode``)
+    (:func:`encode_crops` of one)."""
+    return encode_crops(np.asarray(rgb)[None], np.asarray(depth_mm)[None], np.asarray(mask)[None], [info], [K],
+                        [diameter_mm], mode)[0]
 
 
 def encode_image(rgb_uint8: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray, info: CropInfo, K: np.ndarray,

@@ -42,13 +42,14 @@ from __future__ import annotations
 
 import sys
 from collections import OrderedDict
-from dataclasses import dataclass, replace
+from collections.abc import Sequence as SequenceABC
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Sequence
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset, Sampler
+from torch.utils.data import Dataset, Sampler, default_collate
 
 from dltpose.geometry import dense_maps as gtmaps
 from dltpose.learn.augment import AugmentConfig, Augmenter
@@ -60,8 +61,8 @@ from dltpose.bop.models_info import ModelInfo, load_models_info
 from dltpose.bop.scene_gt import load_scene_gt, load_scene_gt_info
 from dltpose.datasets.symmetry_check import check_symmetries
 from dltpose.geometry.canonical_pose import SymmetryGroupError, symmetry_group, target_pose
-from dltpose.learn.crop import CropInfo, apply_crop, backproject_points, crop_box, crop_indices
-from dltpose.learn.inputs import LEGACY_INPUT, check_input_mode, encode_crop
+from dltpose.learn.crop import CropInfo, backproject_points, crop_box, crop_indices, gather_crop
+from dltpose.learn.inputs import LEGACY_INPUT, check_input_mode, encode_crops
 from dltpose.errors import BopFormatError, DatasetNotFoundError, DltposeError
 from dltpose.geometry.keypoints import load_keypoints
 
@@ -304,8 +305,8 @@ class Window:
             return None
         # The same sampling in window coordinates (-1 stays outside the frame). Channel-last
         # arrays: each gathered pixel is one contiguous run (twice as fast as channel-first).
-        local = replace(info, src_rows=np.where(vr, rows, -1), src_cols=np.where(vc, cols, -1))
-        return apply_crop(self.u8, local), apply_crop(self.f32, local)
+        rows[~vr], cols[~vc] = -1, -1
+        return gather_crop(self.u8, rows, cols), gather_crop(self.f32, rows, cols)
 
 
 def window_reach(augment: AugmentConfig | None) -> float:
@@ -337,7 +338,9 @@ class InstanceDataset(Dataset):
     ``R_target``, ``t_target_mm``: the pose the targets were computed with (the canonical
     symmetric pose of symmetric objects, else the GT pose).
 
-    All shapes are fixed, so torch's default collate batches them.
+    All shapes are fixed. :meth:`__getitems__` makes a batch of them at once (a DataLoader with
+    ``collate_fn=collate_batch`` uses it; torch's default collate of single samples gives the
+    same batch).
     """
 
     def __init__(self, dataset_dir: str | Path, split: str, obj_ids: Sequence[int] | None = None, *,
@@ -506,51 +509,98 @@ class InstanceDataset(Dataset):
         return np.ascontiguousarray(radial) / np.float32(RADIAL_UNIT_MM)
 
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
-        ref = self.refs[index]
-        K = self._cameras[(ref.scene_id, ref.im_id)][0]
-        R, t = self._R[index], self._t[index]
-        w = self.window(index)
-        box = w.box
-        rng = None
-        if self.augmenter is not None:
-            rng = np.random.default_rng([self.seed, self.epoch, int(index)])
-            box = self.augmenter.box(box, rng)
-        info = crop_indices(box, self.crop_size, *w.frame_hw, K)
-        w, u8, f32 = self._crop(index, info, w)
-        R_t, t_t = w.R_t, w.t_t_mm
-        nk = self.num_keypoints
+        return self.__getitems__([index])[0]
+
+    def __getitems__(self, indices: Sequence[int]) -> "SampleBatch":
+        """The samples ``indices``, made together: a :class:`SampleBatch`, whose ``collated`` is
+        the batch (each key of :meth:`__getitem__` with a leading batch axis: what torch's default
+        collate makes of the samples, and the same bytes) and which reads as the sequence of the
+        samples. A DataLoader hands its batches' indices here; with ``collate_fn=collate_batch``
+        the batch passes as it is, with the default collate the samples are stacked again. Each
+        sample's crop and augmentation are drawn from its own generator, so a sample does not
+        depend on the others in its batch; the augmentation and the encoding run once over the
+        batch."""
+        B, S, nk = len(indices), self.crop_size, self.num_keypoints
+        u8 = np.empty((B, S, S, 5), dtype=np.uint8)
+        f32 = np.empty((B, S, S, 4 + nk), dtype=np.float32)
+        infos, draws, R_t, t_t = [], [], [], []
+        for b, index in enumerate(indices):
+            ref = self.refs[index]
+            K = self._cameras[(ref.scene_id, ref.im_id)][0]
+            w = self.window(index)
+            box = w.box
+            rng = None
+            if self.augmenter is not None:
+                rng = np.random.default_rng([self.seed, self.epoch, int(index)])
+                box = self.augmenter.box(box, rng)
+            info = crop_indices(box, S, *w.frame_hw, K)
+            w, u8[b], f32[b] = self._crop(index, info, w)
+            infos.append(info)
+            R_t.append(w.R_t)
+            t_t.append(w.t_t_mm)
+            if rng is not None:
+                draws.append(self.augmenter.draw(rng, (S, S), bool(u8[b, ..., 3].any())))
         rgb = u8[..., :3].astype(np.float32) / np.float32(255.0)
         in_mask = u8[..., 3] > 0
         depth = f32[..., 0].copy()
-        if rng is not None:
-            rgb, depth, in_mask = self.augmenter(rgb, depth, in_mask, rng)
+        if draws:
+            rgb, depth, in_mask = self.augmenter.apply(rgb, depth, in_mask, draws)
         # The loss applies where inference uses the prediction: inside the mask the network is
         # given, with depth (an eroded mask or a depth hole takes its pixels out of both).
         tmask = (u8[..., 4] > 0) & in_mask & (depth > 0)
-        # Whole-array ops on the contiguous crop (channel 0, the input depth, is copied above):
+        # Whole-array ops on the contiguous crops (channel 0, the input depth, is copied above):
         # the maps are 0 off the target mask and the radial channels in dm.
         f32 *= tmask[..., None]
         f32 /= self._divisors
-        maps = f32[..., 1:]                              # radial dm and NOCS, (S, S, N_k + 3)
-        # One tensor of the six ids and 0-d views of it: one allocation instead of six.
-        ids = torch.from_numpy(np.array([ref.obj_id, self.obj_ids.index(ref.obj_id), index, ref.scene_id, ref.im_id,
-                                         ref.gt_id], dtype=np.int64))
-        poses = torch.from_numpy(np.concatenate([R.ravel(), t, R_t.ravel(), t_t, K.ravel(), info.K_crop.ravel()]
-                                                ).astype(np.float32))
-        maps_t = torch.from_numpy(maps).permute(2, 0, 1)  # (N_k + 3, S, S) views; collate copies
-        return {
-            "input": torch.from_numpy(encode_crop(rgb, depth, in_mask, info, K, self.specs[ref.obj_id].info.diameter_mm,
-                                                  self.input_mode)),
-            "mask": torch.from_numpy(in_mask[None].astype(np.float32)),
-            "depth_mm": torch.from_numpy(np.array(depth, dtype=np.float32)[None]),
-            "target_mask": torch.from_numpy(tmask[None].astype(np.float32)),
-            "radial": maps_t[:nk], "nocs": maps_t[nk:],
-            "obj_id": ids[0], "obj_index": ids[1], "index": ids[2], "scene_id": ids[3], "im_id": ids[4], "gt_id": ids[5],
-            "K": poses[24:33].view(3, 3), "K_crop": poses[33:42].view(3, 3),
-            "src_rows": torch.from_numpy(info.src_rows.copy()), "src_cols": torch.from_numpy(info.src_cols.copy()),
-            "R_gt": poses[0:9].view(3, 3), "t_gt_mm": poses[9:12],
-            "R_target": poses[12:21].view(3, 3), "t_target_mm": poses[21:24],
-        }
+        maps = torch.from_numpy(f32[..., 1:].transpose(0, 3, 1, 2).copy())           # (B, N_k + 3, S, S)
+        refs = [self.refs[i] for i in indices]
+        Ks = [self._cameras[(r.scene_id, r.im_id)][0] for r in refs]
+        ids = torch.from_numpy(np.array([[r.obj_id, self.obj_ids.index(r.obj_id), i, r.scene_id, r.im_id, r.gt_id]
+                                         for r, i in zip(refs, indices)], dtype=np.int64).reshape(B, 6))
+        poses = torch.from_numpy(np.concatenate(
+            [np.asarray(self._R[list(indices)]).reshape(B, 9), np.asarray(self._t[list(indices)]).reshape(B, 3),
+             np.reshape(R_t, (B, 9)), np.reshape(t_t, (B, 3)), np.reshape(Ks, (B, 9)),
+             np.reshape([i.K_crop for i in infos], (B, 9))], axis=1).astype(np.float32))
+        diameters = [self.specs[r.obj_id].info.diameter_mm for r in refs]
+        return SampleBatch({
+            "input": torch.from_numpy(encode_crops(rgb, depth, in_mask, infos, Ks, diameters, self.input_mode)),
+            "mask": torch.from_numpy(in_mask[:, None].astype(np.float32)),
+            "depth_mm": torch.from_numpy(depth[:, None]),
+            "target_mask": torch.from_numpy(tmask[:, None].astype(np.float32)),
+            "radial": maps[:, :nk], "nocs": maps[:, nk:],
+            "obj_id": ids[:, 0], "obj_index": ids[:, 1], "index": ids[:, 2], "scene_id": ids[:, 3], "im_id": ids[:, 4],
+            "gt_id": ids[:, 5],
+            "K": poses[:, 24:33].view(B, 3, 3), "K_crop": poses[:, 33:42].view(B, 3, 3),
+            "src_rows": torch.from_numpy(np.stack([i.src_rows for i in infos])),
+            "src_cols": torch.from_numpy(np.stack([i.src_cols for i in infos])),
+            "R_gt": poses[:, 0:9].view(B, 3, 3), "t_gt_mm": poses[:, 9:12],
+            "R_target": poses[:, 12:21].view(B, 3, 3), "t_target_mm": poses[:, 21:24],
+        })
+
+
+class SampleBatch(SequenceABC):
+    """Samples made together (:meth:`InstanceDataset.__getitems__`): ``collated`` holds the batch
+    (dict of tensors with a leading batch axis); item ``i`` is sample ``i`` (views into it)."""
+
+    def __init__(self, collated: dict[str, torch.Tensor]):
+        self.collated = collated
+        self._n = len(collated["index"])
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        if not -self._n <= i < self._n:
+            raise IndexError(i)
+        return {k: v[i] for k, v in self.collated.items()}
+
+
+def collate_batch(batch):
+    """A DataLoader's ``collate_fn`` for :class:`InstanceDataset`: a :class:`SampleBatch` passes as
+    its ``collated`` batch; anything else goes to torch's default collate."""
+    if isinstance(batch, SampleBatch):
+        return batch.collated
+    return default_collate(batch)
 
 
 class ImageGroupedSampler(Sampler[int]):

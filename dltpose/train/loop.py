@@ -25,8 +25,8 @@ from dltpose.learn.inputs import input_channels
 from dltpose.learn.losses import LossWeights, nocs_affines_from_rotations, stack_affines, total_loss
 from dltpose.learn.model_card import KIND, ModelCard, ObjectCard
 from dltpose.learn.network import build_network, count_parameters, network_config
-from dltpose.learn.samples import (ImageGroupedSampler, InstanceDataset, check_split_files, complete_scenes,
-                                   load_object_specs)
+from dltpose.learn.samples import (ImageGroupedSampler, InstanceDataset, check_split_files, collate_batch,
+                                   complete_scenes, load_object_specs)
 from dltpose.learn.splits import split_scene_ids
 from dltpose.pose.dlt import solve_dlt
 from dltpose.train.curve import CurveRecorder, ValidationCrops
@@ -127,6 +127,13 @@ def _tables(specs: dict, obj_ids: list[int], cfg: TrainConfig, pseudo: dict[int,
                  "box_size_mm": torch.tensor(np.stack([specs[o].info.size_mm for o in obj_ids]), dtype=torch.float32),
                  "keypoints_mm": torch.tensor(np.stack([specs[o].keypoints for o in obj_ids]), dtype=torch.float32)}
     return w, stack_affines(aff), twins
+
+
+def loader_kwargs(cfg: TrainConfig, device: torch.device) -> dict:
+    """The DataLoader arguments of training batches: the InstanceDataset makes each batch at once
+    (:func:`dltpose.learn.samples.collate_batch`)."""
+    return dict(batch_size=cfg.batch_size, num_workers=cfg.workers, pin_memory=device.type == "cuda",
+                persistent_workers=False, collate_fn=collate_batch)
 
 
 def _forward(model, batch, device, n_objects: int):
@@ -244,13 +251,12 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
         card.save(runs.model_card_path(out))
 
     val_sampler = RankSlice(ImageGroupedSampler(val_ds, shuffle=False), dist.rank, dist.world)
-    loader_kw = dict(batch_size=cfg.batch_size, num_workers=cfg.workers, pin_memory=device.type == "cuda",
-                     persistent_workers=False)
+    loader_kw = loader_kwargs(cfg, device)
     n_obj = len(obj_ids)
     curve = None
     if cfg.curve_every and dist.main:
         val_crops = ValidationCrops(DataLoader(val_ds, sampler=ImageGroupedSampler(val_ds, shuffle=False),
-                                               batch_size=cfg.batch_size), obj_ids,
+                                               batch_size=cfg.batch_size, collate_fn=collate_batch), obj_ids,
                                     [specs[o].keypoints for o in obj_ids])
         curve = CurveRecorder(out, cfg.curve_every, val_crops,
                               {"model": name, "obj_ids": obj_ids, "batch_size": cfg.batch_size, "world": dist.world,

@@ -77,6 +77,7 @@ class Item:
     material: object
     pose: np.ndarray
     normal_matrix: np.ndarray
+    unlit: bool = False     # the scene material's ``unlit``: drawn in its colour, unshaded
 
 
 @dataclass
@@ -240,7 +241,7 @@ class SceneBuilder:
                 geo.prim.material = pm
             pose = np.asarray(obj.pose, dtype=np.float64)
             node = ps.add(geo.pmesh, pose=pose, name=f"obj_{i}")
-            items.append(Item(i, node, geo, pm, pose, np.linalg.inv(pose[:3, :3]).T))
+            items.append(Item(i, node, geo, pm, pose, np.linalg.inv(pose[:3, :3]).T, bool(mat.unlit)))
         light_nodes = add_lights(pr, ps, scene.lights, exposure=ex, shadows=self.shadows, grid=self.area_light_grid)
         cam = pr.IntrinsicsCamera(self.fx, self.fy, self.cx + 0.5, self.cy + 0.5, znear=self.znear_min_mm,
                                   zfar=10000.0)

@@ -553,6 +553,7 @@ class PyrenderRenderer:
             u.float1("metallic", m.metallicFactor)
             u.float1("roughness", m.roughnessFactor)
             u.vec3("emission", m.emissiveFactor)
+            u.int1("unlit", int(it.unlit))
             if with_ids:
                 u.vec3("index_color", index_color(it.index + 1))
             if m.baseColorTexture is not None:

@@ -97,6 +97,7 @@ uniform vec4 base_color;
 uniform float metallic;
 uniform float roughness;
 uniform vec3 emission;
+uniform int unlit;                                // 1: the base colour as it is, no shading
 uniform vec3 point_pos[MAX_POINT];
 uniform vec3 point_rad[MAX_POINT];
 uniform vec3 spot_pos[MAX_SPOT];
@@ -200,6 +201,7 @@ void main() {
 #endif
         color += brdf(n, v, l, nv, k, a2, f0, c_diff) * dir_rad[i] * lit;
     }
+    if (unlit != 0) color = base;
     frag_color = vec4(linear_to_srgb(color), 1.0);
     frag_index = vec4(index_color, 1.0);
     frag_z = cam_z;
