@@ -34,9 +34,10 @@ one step of each in turn, so that they all see the same machine load (with DataL
 other); two warm-up rounds are excluded, then ``--steps`` rounds are timed. ``step_s`` is the median
 step; ``samples_per_s`` is, for every row, the samples over the total time of its timed steps
 (what a run of those steps takes: frames are decoded in bursts, once per image group, which a
-median would miss), so that ``loop_over_compute`` compares two rates of the same kind. Torch uses all cores unless ``--threads`` says otherwise; on a shared
-machine compare rows of one run (ratios), not absolute figures (and note that torch's threads wait
-for each other: with another process on the cores, two threads can be slower than one).
+median would miss), so that ``loop_over_compute`` compares two rates of the same kind. Torch uses
+all cores unless ``--threads`` says otherwise; on a shared machine compare rows of one run
+(ratios), not absolute figures (and note that torch's threads wait for each other: with another
+process on the cores, two threads can be slower than one).
 
     python -m bench.train --data /tmp/benchdata --backbones resnet18,resnet18-w0.5 --crops 64
         --batch 16 --decoder-widths 16 --steps 10 --json

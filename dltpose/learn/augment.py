@@ -62,9 +62,11 @@ def colour_maps(means: np.ndarray, factors: np.ndarray) -> np.ndarray:
     return out
 
 
-def _apply_colour(x: np.ndarray, T: np.ndarray) -> np.ndarray:
-    """(n, H, W, 3) float32 images ``x`` mapped by ``T`` (n, 3, 4) and clipped to [0, 1] (new array)."""
+def _adjust_colours(x: np.ndarray, factors: np.ndarray) -> np.ndarray:
+    """(n, H, W, 3) float32 images ``x`` changed by :func:`colour_maps` of their own means and
+    ``factors`` (n, 4), clipped to [0, 1] (new array)."""
     n = len(x)
+    T = colour_maps(np.array([cv2.mean(im)[:3] for im in x]), factors)     # cv2: float64 means, fast
     flat = np.matmul(x.reshape(n, -1, 3), T[:, :, :3].transpose(0, 2, 1))
     flat += T[:, None, :, 3]
     return _clip01(flat.reshape(x.shape))
@@ -77,8 +79,7 @@ def adjust_colour(rgb: np.ndarray, brightness: float = 1.0, contrast: float = 1.
     luma by ``saturation``; rotate hue by ``hue_deg`` (:func:`hue_matrix`). All 1/0 = identity
     (:func:`colour_maps`)."""
     x = np.ascontiguousarray(rgb, dtype=np.float32)
-    means = np.array([cv2.mean(x)[:3]])
-    return _apply_colour(x[None], colour_maps(means, np.array([[brightness, contrast, saturation, hue_deg]])))[0]
+    return _adjust_colours(x[None], np.array([[brightness, contrast, saturation, hue_deg]]))[0]
 
 
 def _clip01(x: np.ndarray) -> np.ndarray:
@@ -403,8 +404,7 @@ class Augmenter:
                 mask[k] = morph_mask(mask[k], d.morph_px)
         sel = [k for k, d in enumerate(draws) if d.colour is not None]
         if sel:
-            means = np.array([cv2.mean(rgb[k])[:3] for k in sel])         # float64, as fast as it gets
-            rgb[sel] = _apply_colour(rgb[sel], colour_maps(means, np.array([draws[k].colour for k in sel])))
+            rgb[sel] = _adjust_colours(rgb[sel], np.array([draws[k].colour for k in sel]))
         for k, d in enumerate(draws):
             if d.blur_sigma_px is not None:
                 rgb[k] = _blur(rgb[k], d.blur_sigma_px)

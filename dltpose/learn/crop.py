@@ -144,14 +144,13 @@ def backproject_xyz(depth_mm: np.ndarray, rows: np.ndarray, cols: np.ndarray, K:
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(x, y, z) float64 camera-frame coordinates mm of original pixels (``cols``, ``rows``) at
     depths ``depth_mm`` (planar z, mm; the three broadcast together, e.g. (P,) each), with the
-    original image's ``K`` (3, 3) px; or with ``K`` (..., 3, 3), whose entries ``K[..., i, j]``
-    broadcast against the three (e.g. (P, 3, 3): each pixel its own image's K)."""
+    original image's ``K`` (3, 3) px."""
     z = np.asarray(depth_mm, dtype=np.float64)
     K = np.asarray(K, dtype=np.float64)
     v = np.asarray(rows, dtype=np.float64)
     u = np.asarray(cols, dtype=np.float64)
-    y = (v - K[..., 1, 2]) * z / K[..., 1, 1]
-    x = ((u - K[..., 0, 2]) * z - K[..., 0, 1] * y) / K[..., 0, 0]
+    y = (v - K[1, 2]) * z / K[1, 1]
+    x = ((u - K[0, 2]) * z - K[0, 1] * y) / K[0, 0]
     return x, y, z
 
 

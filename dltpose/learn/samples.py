@@ -523,10 +523,10 @@ class InstanceDataset(Dataset):
         B, S, nk = len(indices), self.crop_size, self.num_keypoints
         u8 = np.empty((B, S, S, 5), dtype=np.uint8)
         f32 = np.empty((B, S, S, 4 + nk), dtype=np.float32)
+        refs = [self.refs[i] for i in indices]
+        Ks = [self._cameras[(r.scene_id, r.im_id)][0] for r in refs]
         infos, draws, R_t, t_t = [], [], [], []
-        for b, index in enumerate(indices):
-            ref = self.refs[index]
-            K = self._cameras[(ref.scene_id, ref.im_id)][0]
+        for b, (index, K) in enumerate(zip(indices, Ks)):
             w = self.window(index)
             box = w.box
             rng = None
@@ -553,8 +553,6 @@ class InstanceDataset(Dataset):
         f32 *= tmask[..., None]
         f32 /= self._divisors
         maps = torch.from_numpy(f32[..., 1:].transpose(0, 3, 1, 2).copy())           # (B, N_k + 3, S, S)
-        refs = [self.refs[i] for i in indices]
-        Ks = [self._cameras[(r.scene_id, r.im_id)][0] for r in refs]
         ids = torch.from_numpy(np.array([[r.obj_id, self.obj_ids.index(r.obj_id), i, r.scene_id, r.im_id, r.gt_id]
                                          for r, i in zip(refs, indices)], dtype=np.int64).reshape(B, 6))
         poses = torch.from_numpy(np.concatenate(
