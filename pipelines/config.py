@@ -26,6 +26,7 @@ import yaml
 from dltpose.assets import PIPELINE_PRESETS_DIR
 from dltpose.cli import DEVICE_HELP, device_name
 from dltpose.errors import DltposeError
+from dltpose.learn.augment import AugmentConfig
 from dltpose.learn.backbones import BACKBONES, pretrained_check
 
 PRESETS_DIR = PIPELINE_PRESETS_DIR
@@ -48,6 +49,8 @@ class Key:
     check: Callable[[str], str] | None = None     # raises ValueError naming what is accepted
     hashed: bool = True
     help: str = ""
+    hash_default: bool = True                     # False: at its default the key stays out of the hash (a key
+                                                  # added later leaves the hashes of earlier runs as they were)
 
 
 def _int(default, minimum=1, help="", hashed=True, null=False):
@@ -64,6 +67,19 @@ def _str(default, choices=None, help="", hashed=True, null=False):
 
 def _bool(default, help=""):
     return Key(default, (bool,), help=help)
+
+
+def augment_settings(text: str) -> list[str]:
+    """``"hue_deg=4, p_colour=0.5"`` (comma- or space-separated) -> ``["hue_deg=4", "p_colour=0.5"]``."""
+    return [item for item in text.replace(",", " ").split() if item]
+
+
+def _augment_set(text: str) -> str:
+    try:
+        AugmentConfig.parse_settings(augment_settings(text))
+    except DltposeError as exc:
+        raise ValueError(str(exc)) from None
+    return text
 
 
 def _render(seed: int, scenes: int, frames: int, renderer: str) -> dict[str, Key]:
@@ -136,6 +152,8 @@ SCHEMA: dict[str, Any] = {
         "min_visib": _float(0.1, 0.0),
         "mix_images": _int(8, 1, "a batch mixes the instances of this many images"),
         "augment": _bool(True),
+        "augment_set": Key("", (str,), check=_augment_set, hash_default=False, help="augmentation fields that differ from the defaults, "
+                           "e.g. 'hue_deg=4, p_colour=0.5' (dltpose.learn.augment.AugmentConfig; dltpose.train --augment-set)"),
         "curve_every": _int(None, 1, "a learning-curve point every this many training samples (dltpose.train "
                             "--curve-every; null: none)", null=True),
         "pretrained": _str(None, help="local torchvision ResNet state_dict (.pth)", null=True),
@@ -378,6 +396,9 @@ def resolve(cfg: Mapping[str, Any]) -> dict[str, Any]:
             pretrained_check(out["train"]["backbone"])
         except ValueError as exc:
             raise ConfigError(f"config key train.pretrained: {exc}") from None
+    if out["train"]["augment_set"].strip() and not out["train"]["augment"]:
+        raise ConfigError("config key train.augment_set: changes the augmentation that train.augment: false turns off; "
+                          "set one of them")
     if out["train"]["radial_twins"] and out["train"]["pseudo_symmetries"] == "none":
         raise ConfigError("config key train.radial_twins: takes the minimum over the pseudo-symmetries; "
                           "set train.pseudo_symmetries (auto or a JSON file)")
@@ -389,7 +410,9 @@ def resolve(cfg: Mapping[str, Any]) -> dict[str, Any]:
 
 def hashed_section(cfg: Mapping[str, Any], section: str) -> dict[str, Any]:
     """The keys of ``section`` that enter its stage's input hash (see :class:`Key`)."""
-    return {k: v for k, v in cfg[section].items() if SCHEMA[section][k].hashed}
+    keys = SCHEMA[section]
+    return {k: v for k, v in cfg[section].items()
+            if keys[k].hashed and (keys[k].hash_default or v != keys[k].default)}
 
 
 def dump(cfg: Mapping[str, Any]) -> str:

@@ -4,6 +4,7 @@ independently from the EXR depth, K and the GT pose."""
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -208,6 +209,13 @@ def test_augmenter_is_seeded_and_validates_its_config():
         aug.Augmenter({"p_colr": 0.5})
     with pytest.raises(DltposeError, match="'p_blur'"):
         aug.AugmentConfig.from_dict({"p_blur": 2.0})
+    with pytest.raises(DltposeError, match="'hue_deg' must be >= 0"):
+        aug.AugmentConfig.from_dict({"hue_deg": -4.0})
+    assert aug.AugmentConfig.parse_settings(["hue_deg=4", " p_colour=0.5"]) == {"hue_deg": 4.0, "p_colour": 0.5}
+    for bad, msg in ((["hue_deg"], "expected KEY=VALUE"), (["hue_deg=four"], "'four' is not a number"),
+                     (["hue=4"], "unknown key(s) 'hue'")):
+        with pytest.raises(DltposeError, match=re.escape(msg)):
+            aug.AugmentConfig.parse_settings(bad)
 
 
 # --- the dataset on the tiny generated split ------------------------------------------------------

@@ -209,11 +209,30 @@ def test_training_options_reach_the_card_and_inference(data, tmp_path, capsys):
 
     from dltpose.train.command import main as train_main     # argument errors: in this process
     for extra, message in ((["--head", "offsets", "--input", "minmax"], "needs --input xyz"),
-                           (["--radial-twins"], "--pseudo-symmetries")):
+                           (["--radial-twins"], "--pseudo-symmetries"),
+                           (["--augment-set", "p_colr=1"], "unknown key(s) 'p_colr'"),
+                           (["--augment-set", "hue_deg=4", "--no-augment"], "give one of them")):
         with pytest.raises(SystemExit) as e:
             train_main(["--data", str(data), *COMMON, "--out", str(tmp_path / "bad"), "--epochs", "1", *extra])
         assert e.value.code == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_augment_set_changes_the_training_samples_augmentation(data):
+    """--augment-set's fields reach the training dataset's augmenter: with every probability 0 a
+    training sample is the unaugmented crop (the validation dataset's), with the defaults it is not."""
+    from dltpose.learn.augment import AugmentConfig
+    from dltpose.train.command import parse_args
+    from dltpose.train.loop import training_dataset
+    off = [f"{k}=0" for k in vars(AugmentConfig()) if k.startswith("p_")]
+    cfg, _ = parse_args(["--data", str(data), *COMMON, "--augment-set", *off])
+    assert cfg.augment and cfg.augment_set == {k.split("=")[0]: 0.0 for k in off}
+    plain = training_dataset(cfg, [2], [0], train=False)[0]
+    quiet = training_dataset(cfg, [2], [0], train=True)[0]
+    default, _ = parse_args(["--data", str(data), *COMMON])
+    jittered = training_dataset(default, [2], [0], train=True)[0]
+    assert all(torch.equal(quiet[k], plain[k]) for k in ("input", "radial", "mask"))
+    assert not torch.equal(jittered["input"], plain["input"])
 
 
 def test_a_slim_backbone_trains_and_inference_rebuilds_it(data, tmp_path, capsys):

@@ -451,6 +451,21 @@ def test_training_stages_resume_and_inference_picks_a_detector(tmp_path):
     assert ("--samples" in r) == (cfg["render_test"]["renderer"] == "blender")
 
 
+def test_train_augment_set_reaches_the_command_and_the_hash_only_when_set(tmp_path):
+    base = C.resolve(C.apply_overrides(C.load_preset("tiny"), ["device=cpu"]))
+    assert "augment_set" not in C.hashed_section(base, "train")      # runs made before the key keep their hashes
+    assert "--augment-set" not in _plan("train", base, tmp_path).steps[0].args
+    cfg = C.resolve(C.apply_overrides(base, ["train.augment_set=hue_deg=4, p_colour=0.5"]))
+    args = list(_plan("train", cfg, tmp_path).steps[0].args)
+    i = args.index("--augment-set")
+    assert args[i + 1:i + 3] == ["hue_deg=4", "p_colour=0.5"]
+    assert input_hashes(STAGES, cfg)["train"] != input_hashes(STAGES, base)["train"]
+    with pytest.raises(C.ConfigError, match=re.escape("train.augment_set: augmentation config: unknown key(s) 'hue'")):
+        C.apply_overrides(base, ["train.augment_set=hue=4"])
+    with pytest.raises(C.ConfigError, match="train.augment: false turns off"):
+        C.resolve(C.apply_overrides(base, ["train.augment_set=hue_deg=4", "train.augment=false"]))
+
+
 def test_nproc_per_node_launches_training_through_torchrun(tmp_path):
     cfg = C.resolve(C.apply_overrides(C.load_preset("tiny"), ["device=cpu", "train.nproc_per_node=2"]))
     step = _plan("train", cfg, tmp_path, resume=True).steps[0]

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, fields
 from statistics import NormalDist
+from typing import Sequence
 
 import cv2
 import numpy as np
@@ -326,8 +327,8 @@ class AugmentConfig:
 
     @staticmethod
     def from_dict(d: dict) -> "AugmentConfig":
-        """Build from a dict of field values; unknown keys or out-of-range probabilities raise
-        :class:`DltposeError` naming the key."""
+        """Build from a dict of field values; unknown keys, out-of-range probabilities or negative
+        strengths raise :class:`DltposeError` naming the key."""
         names = {f.name for f in fields(AugmentConfig)}
         bad = sorted(set(d) - names)
         if bad:
@@ -337,7 +338,27 @@ class AugmentConfig:
         for k, v in asdict(cfg).items():
             if k.startswith("p_") and not 0.0 <= float(v) <= 1.0:
                 raise DltposeError(f"augmentation config: {k!r} must be a probability in [0, 1], got {v!r}")
+            if not float(v) >= 0.0:
+                raise DltposeError(f"augmentation config: {k!r} must be >= 0, got {v!r}")
         return cfg
+
+    @staticmethod
+    def parse_settings(items: "Sequence[str]") -> dict[str, float]:
+        """``["hue_deg=4", "p_colour=0.5"]`` -> ``{"hue_deg": 4.0, "p_colour": 0.5}``, checked by
+        :meth:`from_dict`; a malformed item, an unknown key or a value that is no number raises
+        :class:`DltposeError` naming it."""
+        out: dict[str, float] = {}
+        for item in items:
+            key, sep, raw = str(item).partition("=")
+            key = key.strip()
+            if not sep or not key:
+                raise DltposeError(f"augmentation setting {item!r}: expected KEY=VALUE, e.g. hue_deg=4")
+            try:
+                out[key] = float(raw)
+            except ValueError:
+                raise DltposeError(f"augmentation setting {item!r}: {raw.strip()!r} is not a number") from None
+        AugmentConfig.from_dict(out)
+        return out
 
     @staticmethod
     def off() -> "AugmentConfig":

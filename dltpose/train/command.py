@@ -3,8 +3,8 @@
     python -m dltpose.train --data DIR --dataset icbin [--split train_pbr] [--obj-ids 1,2 | --per-dataset]
         [--backbone resnet18] [--decoder-width W] [--min-visib 0.1] [--mix-images 8] [--epochs E] [--batch-size B] [--crop-size 128] [--input xyz|minmax] [--lr 1e-3]
         [--val-fraction 0.1] [--workers K] [--seed S] [--max-steps N] [--pretrained FILE.pth]
-        [--pseudo-symmetries auto|none|FILE.json] [--curve-every SAMPLES] [--device auto|cpu|cuda[:N]]
-        [--out RUN] [--resume]
+        [--pseudo-symmetries auto|none|FILE.json] [--schedule plateau|cosine] [--no-augment | --augment-set KEY=VALUE ...]
+        [--curve-every SAMPLES] [--device auto|cpu|cuda[:N]] [--out RUN] [--resume]
 
 DIR is the folder given to ``datagen.render --out``: it holds ``DIR/DATASET/SPLIT/...`` (BOP
 layout + ``gt/IMID.exr``) with ``DIR/DATASET/{models,keypoints}``. One model per object by
@@ -14,7 +14,9 @@ validation loss), ``model.json`` (what inference needs: network config, objects,
 and ``tb/`` (TensorBoard: losses, learning rate, radial maps and the surface error of the points
 the DLT makes from them).
 
-Training (paper Sec. 4): Adam at ``--lr``, ReduceLROnPlateau (factor 0.1) on the validation loss;
+Training (paper Sec. 4): Adam at ``--lr``, ReduceLROnPlateau (factor 0.1) on the validation loss
+(or ``--schedule cosine``: half a cosine to 0 over all steps); inputs augmented by
+:class:`dltpose.learn.augment.AugmentConfig` (``--augment-set`` changes its fields);
 loss λ1 L_R + λ2 L_C + λ3 L_P with (0.6, 0.2, 0.2) for asymmetric and pseudo-symmetric objects and
 (1, 0, 0) for symmetric ones (``--weights`` and ``--symmetric-weights`` override). Validation:
 the last ``--val-fraction`` of the scenes (at least one; with a single scene, that scene). The
@@ -33,6 +35,8 @@ import time
 from typing import Sequence
 
 from dltpose.cli import add_device_argument, check_output_dir
+from dltpose.errors import DltposeError
+from dltpose.learn.augment import AugmentConfig
 from dltpose.learn.backbones import BACKBONES, pretrained_check
 from dltpose.learn.inputs import INPUT_MODES
 from dltpose.learn.network import HEADS
@@ -88,6 +92,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
     ap.add_argument("--weights", type=float, nargs=3, default=[0.6, 0.2, 0.2], metavar=("L1", "L2", "L3"))
     ap.add_argument("--symmetric-weights", type=float, nargs=3, default=[1.0, 0.0, 0.0], metavar=("L1", "L2", "L3"))
     ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--augment-set", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="augmentation strengths and probabilities that differ from the defaults, e.g. hue_deg=4 "
+                         "p_colour=0.5 (the fields of dltpose.learn.augment.AugmentConfig)")
     ap.add_argument("--curve-every", type=int, metavar="SAMPLES",
                     help="record a learning-curve point every SAMPLES training samples (and one at 0): the weights "
                          "and the validation crops' radial error and DLT surface error, in RUN/models/NAME/curve.json "
@@ -120,12 +127,18 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
             ap.error(f"--pretrained: {exc}")
     if a.radial_twins and a.pseudo_symmetries == "none":
         ap.error("--radial-twins takes the minimum over the pseudo-symmetries: give --pseudo-symmetries auto or FILE.json")
+    if a.augment_set and a.no_augment:
+        ap.error("--augment-set changes the augmentation that --no-augment turns off: give one of them")
+    try:
+        augment_set = AugmentConfig.parse_settings(a.augment_set)
+    except DltposeError as exc:
+        ap.error(f"--augment-set: {exc}")
     check_output_dir(a.out)
     cfg = TrainConfig(data=a.data, dataset=a.dataset, split=a.split, obj_ids=a.obj_ids, per_dataset=a.per_dataset,
                       backbone=a.backbone, decoder_width=a.decoder_width, min_visib=a.min_visib, mix_images=a.mix_images, epochs=a.epochs, batch_size=a.batch_size, crop_size=a.crop_size, input=a.input, head=a.head, lr=a.lr,
                       patience=a.patience, val_fraction=a.val_fraction, workers=a.workers, seed=a.seed,
                       max_steps=a.max_steps, pretrained=a.pretrained, pseudo_symmetries=a.pseudo_symmetries, radial_twins=a.radial_twins, schedule=a.schedule,
-                      weights=list(a.weights), symmetric_weights=list(a.symmetric_weights), augment=not a.no_augment, curve_every=a.curve_every, check_files=not a.skip_file_check, store_mb=a.store_mb,
+                      weights=list(a.weights), symmetric_weights=list(a.symmetric_weights), augment=not a.no_augment, augment_set=augment_set, curve_every=a.curve_every, check_files=not a.skip_file_check, store_mb=a.store_mb,
                       device=a.device, out=a.out)
     return cfg, a.resume
 

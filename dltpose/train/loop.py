@@ -62,6 +62,7 @@ class TrainConfig:
     symmetric_weights: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0])
     n_bins: int = 10
     augment: bool = True
+    augment_set: dict[str, float] = field(default_factory=dict)   # AugmentConfig fields that differ from its defaults
     min_visib: float = 0.1
     mix_images: int = 8                       # a batch mixes the instances of this many images
     check_files: bool = True                  # read every frame's file structure before training
@@ -83,9 +84,10 @@ def split_scenes(split_dir: Path, val_fraction: float) -> tuple[list[int], list[
 
 def training_dataset(cfg: TrainConfig, obj_ids: list[int], scene_ids: list[int], train: bool) -> InstanceDataset:
     """The InstanceDataset of ``scene_ids`` as training reads it: with ``train``, augmented (when
-    ``cfg.augment``) with a frame cache that holds a batch's images; else the validation crops.
+    ``cfg.augment``, with ``cfg.augment_set``'s strengths) with a frame cache that holds a batch's images; else the validation crops.
     Either keeps up to ``cfg.store_mb`` MiB of decoded windows (the same bytes, read once)."""
-    extra = dict(augment=AugmentConfig() if cfg.augment else None, cache_frames=max(4, cfg.mix_images)) if train \
+    extra = dict(augment=AugmentConfig.from_dict(cfg.augment_set) if cfg.augment else None,
+                 cache_frames=max(4, cfg.mix_images)) if train \
         else dict(augment=None)
     return InstanceDataset(Path(cfg.data) / cfg.dataset, cfg.split, obj_ids, crop_size=cfg.crop_size,
                            min_visib=cfg.min_visib, seed=cfg.seed, scene_ids=scene_ids, input_mode=cfg.input,
