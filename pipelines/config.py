@@ -27,6 +27,7 @@ from dltpose.assets import PIPELINE_PRESETS_DIR
 from dltpose.cli import DEVICE_HELP, device_name
 from dltpose.errors import DltposeError
 from dltpose.learn.augment import AugmentConfig
+from dltpose.learn.inputs import INPUT_MODES, XYZ_MODES
 from dltpose.learn.backbones import BACKBONES, pretrained_check
 
 PRESETS_DIR = PIPELINE_PRESETS_DIR
@@ -139,7 +140,8 @@ SCHEMA: dict[str, Any] = {
                          "(dltpose.learn.backbones)"),
         "decoder_width": _int(None, help="decoder width w (null: the encoder's skip widths)", null=True),
         "crop_size": _int(128, 32, "network input side, px (multiple of 32)"),
-        "input": _str("xyz", ("xyz", "minmax"), "network input: xyz (RGB + metric points) or minmax (the paper's)"),
+        "input": _str("xyz", tuple(INPUT_MODES), "network input: xyz (RGB + metric points), xyzrel (xyz and the colour "
+                      "relative to the crop's mean) or minmax (the paper's)"),
         "head": _str("radial", ("radial", "offsets"), "radial (the paper's) or offsets (radial maps from keypoint "
                      "positions; needs input xyz)"),
         "batch_size": _int(8),
@@ -389,8 +391,9 @@ def resolve(cfg: Mapping[str, Any]) -> dict[str, Any]:
             out[section]["renderer"] = "blender" if blender_available() else "pyrender"
     if out["train"]["crop_size"] % 32:
         raise ConfigError(f"config key train.crop_size: must be a multiple of 32, got {out['train']['crop_size']}")
-    if out["train"]["head"] == "offsets" and out["train"]["input"] != "xyz":
-        raise ConfigError("config key train.head: offsets reads the pixel's camera-frame point and needs train.input: xyz")
+    if out["train"]["head"] == "offsets" and out["train"]["input"] not in XYZ_MODES:
+        raise ConfigError("config key train.head: offsets reads the pixel's camera-frame point and needs train.input: "
+                          + " or ".join(XYZ_MODES))
     if out["train"]["pretrained"] is not None:
         try:
             pretrained_check(out["train"]["backbone"])

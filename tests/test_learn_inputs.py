@@ -1,4 +1,4 @@
-"""The metric network input (xyz), the twin minimum of L_R, the model card's input field and the
+"""The metric network inputs (xyz, xyzrel), the twin minimum of L_R, the model card's input field and the
 cosine schedule, each against hand-computed values."""
 from __future__ import annotations
 
@@ -56,6 +56,32 @@ def test_xyz_clips_far_background_and_encode_stacks_rgb():
     assert encode_crop(rgb, depth, mask, info, K, 50.0, "minmax").shape == (4, 4, 4)
     with pytest.raises(DltposeError, match="unknown network input"):
         encode_crop(rgb, depth, mask, info, K, 50.0, "rgbd")
+
+
+def test_relative_colour_by_hand_and_invariant_to_a_tint():
+    """Two colours on a 2 x 2 mask of a 4 x 4 crop: the mask's mean colour reads 0.5, a channel at
+    twice its mean 1 (and above it clipped to 1), off the mask 0; a tint and a brightness that
+    scale each channel leave the channels as they were."""
+    info = crop_indices((2.0, 2.0, 4.0), 4, 8, 8)
+    depth = np.full((4, 4), 500.0, dtype=np.float32)
+    mask = np.zeros((4, 4), dtype=bool)
+    mask[1:3, 1:3] = True
+    rgb = np.full((4, 4, 3), 0.9, dtype=np.float32)                  # off the mask: not in the mean
+    rgb[1:3, 1] = (0.6, 0.2, 0.1)
+    rgb[1:3, 2] = (0.2, 0.2, 0.3)                                     # mean (0.4, 0.2, 0.2)
+    enc = encode_crop(rgb, depth, mask, info, K, 50.0, "xyzrel")
+    assert enc.shape == (input_channels("xyzrel"), 4, 4) == (9, 4, 4)
+    np.testing.assert_array_equal(enc[:6], encode_crop(rgb, depth, mask, info, K, 50.0, "xyz"))
+    np.testing.assert_allclose(enc[6:, 1, 1], [0.75, 0.5, 0.25], atol=1e-6)
+    np.testing.assert_allclose(enc[6:, 2, 2], [0.25, 0.5, 0.75], atol=1e-6)
+    assert np.all(enc[6:][:, ~mask] == 0.0)
+    tinted = rgb * np.array([0.7, 1.0, 0.8], dtype=np.float32) * 0.9
+    np.testing.assert_allclose(encode_crop(tinted, depth, mask, info, K, 50.0, "xyzrel")[6:], enc[6:], atol=1e-6)
+    rgb[1:3, 1:3, 0] = 0.0
+    rgb[1, 1, 0] = 0.9                                                # red: 0.9 against a mean of 0.225
+    assert encode_crop(rgb, depth, mask, info, K, 50.0, "xyzrel")[6, 1, 1] == 1.0
+    black = encode_crop(np.zeros_like(rgb), depth, mask, info, K, 50.0, "xyzrel")
+    assert np.all(black[6:] == 0.0)
 
 
 def _radial_dm(points_mm: np.ndarray, keypoints_mm: np.ndarray) -> np.ndarray:

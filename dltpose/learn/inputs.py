@@ -12,8 +12,16 @@ Two encodings, chosen per network (``model.json``'s ``input``, ``dltpose.train -
   within one diameter of each other; the clip bounds background pixels that a too-large mask
   lets in). This is metric: the radial targets are distances in mm, and the network sees the
   surface's shape and size in the object's own units. Pixels off the mask or without depth read 0.
+* ``"xyzrel"``: 9 channels, ``"xyz"``'s six and the colour relative to the crop's mean colour,
+  ``min(1, 0.5 * c / mean_c)`` per channel c with ``mean_c`` over the masked pixels
+  (:func:`relative_colour`): a grey-world white balance of the object's own pixels. A light's tint
+  and brightness scale each channel of a diffuse surface alike, so they cancel in the ratio, and
+  what stays is how a pixel's colour differs from the rest of the object: a print's gradient or
+  its differently coloured sides as a local feature, where the raw colour makes the network
+  compare distant pixels. The raw colour stays for views of one uniformly coloured side.
 
-Every channel is 0 outside the crop mask and where the crop leaves the image.
+Every channel is 0 outside the crop mask and where the crop leaves the image. The ``xyz`` channels
+are 3-5 in both metric encodings (:data:`XYZ_MODES`; the offsets head reads them).
 """
 from __future__ import annotations
 
@@ -24,7 +32,11 @@ import numpy as np
 from dltpose.errors import DltposeError
 from dltpose.learn.crop import CropInfo, apply_crop, backproject_xyz, normalise_input
 
-INPUT_MODES: dict[str, int] = {"minmax": 4, "xyz": 6}
+INPUT_MODES: dict[str, int] = {"minmax": 4, "xyz": 6, "xyzrel": 9}
+#: The encodings with the metric camera-frame points in channels 3-5.
+XYZ_MODES = ("xyz", "xyzrel")
+#: A crop's mean colour below this (of 1) counts as this, so that a black object does not divide by 0.
+REL_MIN_MEAN = 1.0 / 255.0
 #: The encoding of networks whose model card names none (cards written before the field existed).
 LEGACY_INPUT = "minmax"
 #: Camera-frame offsets are clipped to this many diameters.
@@ -95,6 +107,20 @@ def _xyz_into(out: np.ndarray, channel: int, depth_mm: np.ndarray, mask: np.ndar
         o[base + (channel + ch) * plane] = xyz[ch]
 
 
+def relative_colour(rgb_chw: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(n, 3, S, S) float32: ``min(1, 0.5 * c / mean_c)`` of n crops' RGB ``rgb_chw`` (n, 3, S, S)
+    in [0, 1], ``mean_c`` each crop's channel mean over its ``mask`` (n, S, S) bool (at least
+    :data:`REL_MIN_MEAN`); 0 off the mask. A crop's mean colour reads 0.5 in every channel."""
+    m = np.asarray(mask, dtype=np.float32)[:, None]
+    count = np.maximum(m.sum(axis=(2, 3)), 1.0)                            # (n, 1)
+    mean = (np.asarray(rgb_chw, dtype=np.float32) * m).sum(axis=(2, 3)) / count
+    scale = (0.5 / np.maximum(mean, REL_MIN_MEAN)).astype(np.float32)      # (n, 3)
+    out = rgb_chw * scale[:, :, None, None]
+    np.minimum(out, 1.0, out=out)
+    out *= m
+    return out
+
+
 def encode_crops(rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray, infos: Sequence[CropInfo],
                  Ks: Sequence[np.ndarray], diameters_mm: Sequence[float], mode: str) -> np.ndarray:
     """The network inputs (n, C, S, S) float32 of n cropped samples: ``rgb`` (n, S, S, 3) float in
@@ -104,13 +130,15 @@ def encode_crops(rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray, infos:
     m = np.asarray(mask, dtype=bool)
     if check_input_mode(mode) == "minmax":
         return np.stack([normalise_input(r, d, mk) for r, d, mk in zip(rgb, depth_mm, m)])
-    out = np.empty((len(m), 6, *m.shape[1:]), dtype=np.float32)
+    out = np.empty((len(m), INPUT_MODES[mode], *m.shape[1:]), dtype=np.float32)
     rgb_chw = out[:, :3]
     rgb_chw[:] = np.asarray(rgb, dtype=np.float32).transpose(0, 3, 1, 2)
     np.maximum(rgb_chw, 0.0, out=rgb_chw)
     np.minimum(rgb_chw, 1.0, out=rgb_chw)
     rgb_chw *= m[:, None]
     _xyz_into(out, 3, np.asarray(depth_mm), m, infos, Ks, diameters_mm)
+    if mode == "xyzrel":
+        out[:, 6:9] = relative_colour(rgb_chw, m)
     return out
 
 

@@ -326,7 +326,8 @@ class InstanceDataset(Dataset):
 
     ``input`` (C, S, S) float32: the encoding ``input_mode`` of :mod:`dltpose.learn.inputs`
     (``"minmax"``: segmented R, G, B in [0, 1] and min-max normalised depth, C = 4; ``"xyz"``:
-    R, G, B and the metric camera-frame points, C = 6); ``mask`` (1, S, S) float32: the input mask
+    R, G, B and the metric camera-frame points, C = 6; ``"xyzrel"``: those and the colour relative
+    to the crop's mean, C = 9); ``mask`` (1, S, S) float32: the input mask
     (augmented); ``depth_mm`` (1, S, S) float32: the input depth crop in mm (augmented, not
     masked); ``target_mask`` (1, S, S) float32: GT visible mask AND EXR depth > 0 AND the input
     mask AND input depth > 0 (after augmentation: where inference would use the prediction),

@@ -38,7 +38,7 @@ from dltpose.cli import add_device_argument, check_output_dir
 from dltpose.errors import DltposeError
 from dltpose.learn.augment import AugmentConfig
 from dltpose.learn.backbones import BACKBONES, pretrained_check
-from dltpose.learn.inputs import INPUT_MODES
+from dltpose.learn.inputs import INPUT_MODES, XYZ_MODES
 from dltpose.learn.network import HEADS
 from dltpose.train.loop import TrainConfig, train
 
@@ -70,8 +70,9 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
     ap.add_argument("--batch-size", type=int, default=8)
     ap.add_argument("--crop-size", type=int, default=128, help="network input side, px (multiple of 32)")
     ap.add_argument("--input", default="xyz", choices=tuple(INPUT_MODES),
-                    help="network input: xyz (RGB + metric camera-frame points, default) or minmax (the paper's "
-                         "RGB + min-max normalised depth)")
+                    help="network input: xyz (RGB + metric camera-frame points, default), xyzrel (xyz and the "
+                         "colour relative to the crop's mean colour) or minmax (the paper's RGB + min-max "
+                         "normalised depth)")
     ap.add_argument("--head", default="radial", choices=HEADS,
                     help="radial: the head outputs the radial maps (the paper's); offsets: it outputs each keypoint's "
                          "camera-frame position per pixel and the radial maps are their distances to the pixel's "
@@ -118,8 +119,8 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
         ap.error(f"--store-mb must be >= 0 MiB, got {a.store_mb}")
     if a.curve_every is not None and a.curve_every < 1:
         ap.error(f"--curve-every must be >= 1 samples, got {a.curve_every}")
-    if a.head == "offsets" and a.input != "xyz":
-        ap.error("--head offsets reads the pixel's camera-frame point: it needs --input xyz")
+    if a.head == "offsets" and a.input not in XYZ_MODES:
+        ap.error(f"--head offsets reads the pixel's camera-frame point: it needs --input {' or '.join(XYZ_MODES)}")
     if a.pretrained is not None:
         try:
             pretrained_check(a.backbone)
