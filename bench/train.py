@@ -94,9 +94,12 @@ def load_train_preset(name: str) -> tuple[dict[str, Any], int]:
 def train_config(train: dict[str, Any], data: Path, dataset: str, device: str):
     """A :class:`dltpose.train.loop.TrainConfig` from a preset's train block (random init: no
     ``pretrained``)."""
+    from dltpose.learn.augment import AugmentConfig
     from dltpose.train.loop import TrainConfig
+    from pipelines.config import augment_settings
     names = {f.name for f in fields(TrainConfig)}
     kw = {k: v for k, v in train.items() if k in names and k != "pretrained"}
+    kw["augment_set"] = AugmentConfig.parse_settings(augment_settings(train.get("augment_set", "")))
     return TrainConfig(data=str(data), dataset=dataset, device=device, **kw)
 
 
