@@ -1,15 +1,15 @@
 # cpu30: the accuracy run on a 2-core CPU without a GPU: 2,000 generated frames of the printed
-# IC-BIN stand-ins at 320x240, 30 minutes of training of a half-width ResNet-18, oracle masks, and
-# an 80-frame held-out test split (another seed).
+# IC-BIN stand-ins at 320x240, under 30 minutes of training of a half-width ResNet-18 with a
+# 16-channel decoder, oracle masks, and an 80-frame held-out test split (another seed).
 #
 #   python -m pipelines.train_from_synthetic --preset cpu30 --out runs/icbin-cpu30
 #
-# Time on the quiet 2-core machine, about 45 minutes: 2,000 pyrender frames with 2 workers ~8 min;
-# 80 test frames ~30 s; training 30 epochs x 375 steps of batch 16 (180,000 samples) at about 100
-# samples/s ~30 min (the printed rung's curve is still falling at 40,000 samples, see
-# docs/experiments.md, "Learning curves"; patience 2 lets the learning rate drop inside the
-# budget); inference with and without ICP ~1.5 min; evaluation, diagnosis and report ~4 min. Run
-# end to end beside other jobs: AR 0.918 with ICP, 0.790 without (docs/measurements.md).
+# Time on the quiet 2-core machine, about 35 minutes: 2,000 pyrender frames with 2 workers ~4 min;
+# 80 test frames ~30 s; training 30 epochs x 375 steps of batch 16 (180,000 samples) at the loop's
+# 130 samples/s (bench.train) ~23 min, the learning rate following half a cosine to 0; inference
+# with and without ICP ~1.5 min; evaluation, diagnosis and report ~4 min. The recipe's curves on
+# the printed and the plain stand-ins: docs/experiments.md, "The cpu30 budget: decoder, schedule,
+# head"; AR with and without ICP: docs/measurements.md.
 #
 # Keys not given here take the defaults listed in pipelines/config.py (SCHEMA).
 preset: cpu30
@@ -51,12 +51,12 @@ detector:                   # not trained here (infer.oracle_masks)
 
 train:
   backbone: resnet18-w0.5
-  decoder_width: 8
+  decoder_width: 16         # the plain rung's cup 6.4 against 10.4 mm with decoder 8 at 180,000 samples (docs/experiments.md)
   crop_size: 64
   batch_size: 16
   epochs: 30
   max_steps: 375            # per epoch: 11,250 steps, 180,000 samples in all
-  patience: 2
+  schedule: cosine          # to 0 over the 11,250 steps
   mix_images: 8
   per_dataset: true
   lr: 0.001

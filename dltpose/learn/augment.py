@@ -343,7 +343,7 @@ class AugmentConfig:
         return cfg
 
     @staticmethod
-    def parse_settings(items: "Sequence[str]") -> dict[str, float]:
+    def parse_settings(items: Sequence[str]) -> dict[str, float]:
         """``["hue_deg=4", "p_colour=0.5"]`` -> ``{"hue_deg": 4.0, "p_colour": 0.5}``, checked by
         :meth:`from_dict`; a malformed item, an unknown key or a value that is no number raises
         :class:`DltposeError` naming it."""
