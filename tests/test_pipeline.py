@@ -376,7 +376,8 @@ def test_presets():
     c = C.resolve(C.load_preset("cpu30"))
     assert 2000 <= c["render_train"]["scenes"] * c["render_train"]["frames_per_scene"] <= 5000
     assert c["render_test"]["seed"] != c["render_train"]["seed"] and c["infer"]["oracle_masks"] is True
-    assert c["train"]["epochs"] * c["train"]["max_steps"] * c["train"]["batch_size"] / 100 <= 30 * 60   # ~100 samples/s
+    assert (c["train"]["decoder_width"], c["train"]["schedule"]) == (16, "cosine")    # the plain rung's curves
+    assert c["train"]["epochs"] * c["train"]["max_steps"] * c["train"]["batch_size"] / 120 <= 30 * 60   # loop: 130 samples/s
 
 
 def test_hashes_change_only_downstream_of_a_setting():
