@@ -16,7 +16,7 @@
 #
 # Keys not given here take the defaults listed in pipelines/config.py (SCHEMA).
 preset: tiny
-dataset: icbin             # no BOP root: the printed stand-ins (the plain carton does not learn on 2 cores)
+dataset: icbin             # no BOP root: the printed stand-ins (the plain carton does not learn within this budget)
 bop_path: null
 device: auto
 
