@@ -96,10 +96,9 @@ def train_config(train: dict[str, Any], data: Path, dataset: str, device: str):
     ``pretrained``)."""
     from dltpose.learn.augment import AugmentConfig
     from dltpose.train.loop import TrainConfig
-    from pipelines.config import augment_settings
     names = {f.name for f in fields(TrainConfig)}
     kw = {k: v for k, v in train.items() if k in names and k != "pretrained"}
-    kw["augment_set"] = AugmentConfig.parse_settings(augment_settings(train.get("augment_set", "")))
+    kw["augment_set"] = AugmentConfig.parse_settings(train.get("augment_set", ""))
     return TrainConfig(data=str(data), dataset=dataset, device=device, **kw)
 
 

@@ -70,14 +70,9 @@ def _bool(default, help=""):
     return Key(default, (bool,), help=help)
 
 
-def augment_settings(text: str) -> list[str]:
-    """``"hue_deg=4, p_colour=0.5"`` (comma- or space-separated) -> ``["hue_deg=4", "p_colour=0.5"]``."""
-    return [item for item in text.replace(",", " ").split() if item]
-
-
 def _augment_set(text: str) -> str:
     try:
-        AugmentConfig.parse_settings(augment_settings(text))
+        AugmentConfig.parse_settings(text)
     except DltposeError as exc:
         raise ValueError(str(exc)) from None
     return text

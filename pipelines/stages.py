@@ -34,7 +34,8 @@ from typing import Any, Mapping
 
 from dltpose.bop.layout import models_info_path
 from dltpose import runs
-from pipelines.config import augment_settings, hashed_section
+from dltpose.learn.augment import AugmentConfig
+from pipelines.config import hashed_section
 from pipelines.engine.graph import Context, Plan, Stage, Step
 from pipelines.engine.runner import RunLog
 
@@ -206,8 +207,8 @@ def _train_plan(ctx: Context) -> Plan:
     _optional(args, "--curve-every", c["curve_every"])
     if not c["augment"]:
         args.append("--no-augment")
-    elif augment_settings(c["augment_set"]):
-        args += ["--augment-set", *augment_settings(c["augment_set"])]
+    elif c["augment_set"].strip():
+        args += ["--augment-set", *(f"{k}={v:g}" for k, v in AugmentConfig.parse_settings(c["augment_set"]).items())]
     args += ["--out", "."]
     if ctx.resume:
         args.append("--resume")

@@ -212,6 +212,7 @@ def test_augmenter_is_seeded_and_validates_its_config():
     with pytest.raises(DltposeError, match="'hue_deg' must be >= 0"):
         aug.AugmentConfig.from_dict({"hue_deg": -4.0})
     assert aug.AugmentConfig.parse_settings(["hue_deg=4", " p_colour=0.5"]) == {"hue_deg": 4.0, "p_colour": 0.5}
+    assert aug.AugmentConfig.parse_settings("hue_deg=4, p_colour=.5") == {"hue_deg": 4.0, "p_colour": 0.5}
     for bad, msg in ((["hue_deg"], "expected KEY=VALUE"), (["hue_deg=four"], "'four' is not a number"),
                      (["hue=4"], "unknown key(s) 'hue'")):
         with pytest.raises(DltposeError, match=re.escape(msg)):

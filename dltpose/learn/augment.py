@@ -343,10 +343,13 @@ class AugmentConfig:
         return cfg
 
     @staticmethod
-    def parse_settings(items: Sequence[str]) -> dict[str, float]:
-        """``["hue_deg=4", "p_colour=0.5"]`` -> ``{"hue_deg": 4.0, "p_colour": 0.5}``, checked by
-        :meth:`from_dict`; a malformed item, an unknown key or a value that is no number raises
-        :class:`DltposeError` naming it."""
+    def parse_settings(items: str | Sequence[str]) -> dict[str, float]:
+        """``["hue_deg=4", "p_colour=0.5"]`` or ``"hue_deg=4, p_colour=0.5"`` (comma- or
+        space-separated) -> ``{"hue_deg": 4.0, "p_colour": 0.5}``, checked by :meth:`from_dict`; a
+        malformed item, an unknown key or a value that is no number raises :class:`DltposeError`
+        naming it."""
+        if isinstance(items, str):
+            items = items.replace(",", " ").split()
         out: dict[str, float] = {}
         for item in items:
             key, sep, raw = str(item).partition("=")
