@@ -2,7 +2,7 @@
 backward, Adam) per backbone and crop size, and of the real training loop feeding it.
 
     python -m bench.train [--json] [--backbones resnet18,resnet34] [--crops 64,128] [--batch 8]
-        [--decoder-widths default,16] [--steps 5] [--preset tiny]
+        [--decoder-widths default,16] [--precisions fp32,bf16] [--steps 5] [--preset tiny]
         [--data DIR [--dataset icbin] [--loop-backbones resnet18-w0.5,...]] [--threads N]
 
 The network is the pipeline preset's (``--preset``, default ``tiny``: ``assets/pipelines/NAME.yaml``'s
@@ -10,11 +10,12 @@ The network is the pipeline preset's (``--preset``, default ``tiny``: ``assets/p
 :func:`dltpose.learn.inputs.input_channels`), head and keypoint count; with ``--data``, its object
 count too (``per_dataset``: every object of the dataset; one otherwise). Rows (``what``):
 
-* ``compute step``, one per ``--backbones`` x ``--crops`` x ``--decoder-widths`` at ``--batch``:
+* ``compute step``, one per ``--backbones`` x ``--crops`` x ``--decoder-widths`` x ``--precisions``
+  (default: the preset's ``train.precision``; :mod:`dltpose.learn.precision`) at ``--batch``:
   the step on random tensors of the real input's shape (the compute alone), through the loss and
   optimiser step of :mod:`dltpose.train.loop` (its ``_loss``, Adam). Without ``--data``: one object.
 * with ``--data DIR`` (a folder written by ``datagen.render --out``, holding ``DATASET/train_pbr``),
-  for the preset's network, crop, decoder width and batch (and each ``--loop-backbones`` backbone
+  for the preset's network, crop, decoder width, precision and batch (and each ``--loop-backbones`` backbone
   in its place):
 
   - ``preset compute step``: as above, measured beside the loop;
@@ -44,7 +45,7 @@ process on the cores, two threads can be slower than one).
     {"benchmark": ..., "machine": {...}, "threads": 2, "preset": "tiny", "input": "xyz",
      "loop_over_compute": 0.93, "dataset": "icbin", "instances": ..., "train_scenes": [...], "workers": 0,
      "mix_images": 8, "rows": [{"what": "compute step", "backbone": "resnet18", "crop": 64,
-     "decoder_width": "16", "batch": 16, "in_channels": 6, "n_objects": 2, "step_s": ..., "samples_per_s": ...,
+     "decoder_width": "16", "precision": "fp32", "batch": 16, "in_channels": 6, "n_objects": 2, "step_s": ..., "samples_per_s": ...,
      "device": "cpu"}, ..., {"what": "preset training loop", ..., "loop_over_compute": 0.93}, ...]}
 """
 from __future__ import annotations
@@ -117,17 +118,19 @@ def _sync(device: torch.device) -> None:
 
 def _model(net: Network, backbone: str, decoder_width: int | None, device: torch.device, lr: float = 1e-3):
     from dltpose.learn.network import build_network
+    from dltpose.learn.precision import place_model
     torch.manual_seed(0)
-    model = build_network(net.config(backbone, decoder_width)).to(device)
+    model = place_model(build_network(net.config(backbone, decoder_width)), device)
     model.train()
     return model, torch.optim.Adam(model.parameters(), lr=lr)
 
 
-def _step(model, opt, batch, device, net: Network, n_bins: int, step: int) -> None:
-    """One optimisation step as dltpose.train.loop takes it (its _loss, the finiteness check, Adam)."""
+def _step(model, opt, batch, device, net: Network, n_bins: int, step: int, precision: str) -> None:
+    """One optimisation step as dltpose.train.loop takes it (its _loss at ``precision``, the
+    finiteness check, Adam)."""
     from dltpose.learn.checkpoint import check_finite
     from dltpose.train.loop import _loss
-    loss, _, _ = _loss(model, batch, device, net.n_objects, net.weights, net.affines, n_bins, net.twins)
+    loss, _, _ = _loss(model, batch, device, net.n_objects, net.weights, net.affines, n_bins, net.twins, precision)
     check_finite(loss, step, "training loss")
     opt.zero_grad(set_to_none=True)
     loss.backward()
@@ -136,7 +139,7 @@ def _step(model, opt, batch, device, net: Network, n_bins: int, step: int) -> No
 
 
 def compute_step(net: Network, backbone: str, crop: int, batch: int, decoder_width: int | None,
-                 device: torch.device, n_bins: int = 10) -> tuple[Callable[[], int], dict[str, Any]]:
+                 device: torch.device, precision: str, n_bins: int = 10) -> tuple[Callable[[], int], dict[str, Any]]:
     """(one step on random tensors of the real batch's shapes, returning its samples; the row's fields)."""
     model, opt = _model(net, backbone, decoder_width, device)
     g = torch.Generator().manual_seed(0)
@@ -149,11 +152,11 @@ def compute_step(net: Network, backbone: str, crop: int, batch: int, decoder_wid
     count = itertools.count()
 
     def step() -> int:
-        _step(model, opt, b, device, net, n_bins, next(count))
+        _step(model, opt, b, device, net, n_bins, next(count), precision)
         return batch
 
     return step, {"what": "compute step", "backbone": backbone, "crop": crop, "decoder_width": _dw(decoder_width),
-                  "batch": batch, "in_channels": int(b["input"].shape[1]), "n_objects": net.n_objects}
+                  "precision": precision, "batch": batch, "in_channels": int(b["input"].shape[1]), "n_objects": net.n_objects}
 
 
 def _dw(decoder_width: int | None) -> str:
@@ -220,13 +223,13 @@ def loop_step(data: LoopData, backbone: str | None) -> tuple[Callable[[], int], 
     it = data.batches()
     count = itertools.count()
     row = {"what": "preset training loop" if backbone is not None else "preset data only", "crop": c.crop_size,
-           "batch": c.batch_size, "in_channels": None, "n_objects": data.net.n_objects}
+           "precision": c.precision if backbone is not None else None, "batch": c.batch_size, "in_channels": None, "n_objects": data.net.n_objects}
 
     def step() -> int:
         batch = next(it)
         row["in_channels"] = int(batch["input"].shape[1])
         if model is not None:
-            _step(model, opt, batch, device, data.net, c.n_bins, next(count))
+            _step(model, opt, batch, device, data.net, c.n_bins, next(count), c.precision)
         return int(batch["input"].shape[0])
 
     if backbone is not None:
@@ -256,6 +259,8 @@ def main() -> None:
     ap.add_argument("--backbones", default="resnet18,resnet34", help="backbones of the compute-step table")
     ap.add_argument("--crops", default="64,128")
     ap.add_argument("--decoder-widths", default="default,16")
+    ap.add_argument("--precisions", help="training-step precisions of the compute-step table, e.g. fp32,bf16 "
+                    "(default: the preset's train.precision)")
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--steps", type=int, default=5, help="timed steps per row (after two warm-up steps)")
     ap.add_argument("--preset", default="tiny", help="pipeline preset whose train block defines the network")
@@ -279,20 +284,27 @@ def main() -> None:
             ap.error(str(exc))
     device = torch.device(args.device)
     train, n_keypoints = load_train_preset(args.preset)
+    from dltpose.learn.precision import PRECISIONS
+    precisions = [p for p in (args.precisions or train["precision"]).split(",") if p]
+    for p in precisions:
+        if p not in PRECISIONS:
+            ap.error(f"--precisions: unknown precision {p!r}; choose from {', '.join(PRECISIONS)}")
     data = None
     if args.data is not None:
         data = LoopData(train_config(train, args.data, args.dataset, args.device), device)
     net = data.net if data is not None else random_network(train, n_keypoints)
 
-    table = [compute_step(net, bb, int(crop), args.batch, None if dw == "default" else int(dw), device)
-             for bb in backbones for crop in args.crops.split(",") for dw in args.decoder_widths.split(",")]
+    table = [compute_step(net, bb, int(crop), args.batch, None if dw == "default" else int(dw), device, p)
+             for bb in backbones for crop in args.crops.split(",") for dw in args.decoder_widths.split(",")
+             for p in precisions]
     preset: list[tuple[Callable[[], int], dict[str, Any]]] = []
     loops: list[tuple[Callable[[], int], dict[str, Any]]] = []
     extra: dict[str, Any] = {"preset": args.preset, "input": train["input"]}
     if data is not None:
         c = data.cfg
         for bb in dict.fromkeys([c.backbone, *loop_backbones]):
-            preset.append(compute_step(net, bb, c.crop_size, c.batch_size, c.decoder_width, device, c.n_bins))
+            preset.append(compute_step(net, bb, c.crop_size, c.batch_size, c.decoder_width, device, c.precision,
+                                       c.n_bins))
             preset[-1][1]["what"] = "preset compute step"
             loops.append(loop_step(data, bb))
         loops.append(loop_step(data, None))
@@ -316,7 +328,7 @@ def main() -> None:
                                           and r["backbone"] == data.cfg.backbone)
         extra.update(dataset=args.dataset, instances=data.instances, train_scenes=data.train_scenes,
                      workers=data.cfg.workers, mix_images=data.cfg.mix_images)
-    emit("DLTPose training throughput", ["what", "backbone", "crop", "decoder_width", "batch", "in_channels",
+    emit("DLTPose training throughput", ["what", "backbone", "crop", "decoder_width", "precision", "batch", "in_channels",
                                           "step_s", "samples_per_s", "loop_over_compute", "device"], rows, args.json,
          threads=torch.get_num_threads(), **extra)
 

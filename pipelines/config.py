@@ -29,6 +29,7 @@ from dltpose.errors import DltposeError
 from dltpose.learn.augment import AugmentConfig
 from dltpose.learn.inputs import INPUT_MODES, XYZ_MODES
 from dltpose.learn.backbones import BACKBONES, pretrained_check
+from dltpose.learn.precision import PRECISIONS
 
 PRESETS_DIR = PIPELINE_PRESETS_DIR
 DEFAULT_PRESET = "tiny"
@@ -157,6 +158,8 @@ SCHEMA: dict[str, Any] = {
         "pseudo_symmetries": _str("none", help="none, auto, or a JSON file"),
         "radial_twins": _bool(False, "L_R takes the minimum over the pseudo-symmetries too (needs pseudo_symmetries)"),
         "schedule": _str("plateau", ("plateau", "cosine"), "learning-rate schedule: plateau (patience) or cosine"),
+        "precision": Key("fp32", (str,), choices=PRECISIONS, hash_default=False,
+                         help="fp32 or bf16: the training step's convolutions in bfloat16 (dltpose.train --precision)"),
         "seed": _int(0, 0),
         "workers": _int(0, 0, "DataLoader worker processes", hashed=False),
         "store_mb": _float(2048.0, 0.0, "MiB of decoded crop windows kept per dataset (and worker); the same "

@@ -203,6 +203,8 @@ def _train_plan(ctx: Context) -> Plan:
              "--pseudo-symmetries", c["pseudo_symmetries"], "--schedule", c["schedule"], "--device", ctx.cfg["device"]]
     if c["radial_twins"]:
         args.append("--radial-twins")
+    if c["precision"] != "fp32":
+        args += ["--precision", c["precision"]]
     _optional(args, "--pretrained", c["pretrained"])
     _optional(args, "--curve-every", c["curve_every"])
     if not c["augment"]:

@@ -10,7 +10,7 @@ from pipelines.config import load_preset
 
 def test_bench_train_with_data_reports_loop_over_compute(tiny_split):
     r = run_module("bench.train", "--data", str(tiny_split), "--steps", "2", "--json", "--backbones", "resnet10-w0.25",
-                   "--crops", "32", "--decoder-widths", "8", "--batch", "2", "--device", "cpu")
+                   "--crops", "32", "--decoder-widths", "8", "--batch", "2", "--device", "cpu", "--precisions", "fp32,bf16")
     assert r.returncode == 0, r.stderr[-2000:]
     out = json.loads(r.stdout)
     train = load_preset("tiny")["train"]
@@ -20,13 +20,15 @@ def test_bench_train_with_data_reports_loop_over_compute(tiny_split):
     for row in rows:
         by_what.setdefault(row["what"], []).append(row)
     assert set(by_what) == {"compute step", "preset compute step", "preset training loop", "preset data only"}
-    (table,) = by_what["compute step"]
-    assert (table["backbone"], table["crop"], table["decoder_width"], table["batch"]) == ("resnet10-w0.25", 32, "8", 2)
+    table = by_what["compute step"]
+    assert [(t["backbone"], t["crop"], t["decoder_width"], t["precision"], t["batch"]) for t in table] == [
+        ("resnet10-w0.25", 32, "8", "fp32", 2), ("resnet10-w0.25", 32, "8", "bf16", 2)]
     (compute,), (loop,) = by_what["preset compute step"], by_what["preset training loop"]
     for row in (compute, loop):        # the preset's network and batch
         assert (row["backbone"], row["crop"], row["decoder_width"], row["batch"]) == (
             train["backbone"], train["crop_size"], str(train["decoder_width"]), train["batch_size"])
         assert row["n_objects"] == 2    # per_dataset: both IC-BIN objects
+        assert row["precision"] == train["precision"]
     # the input the network is given has the channels of the preset's encoding (xyz: 6)
     assert {row["in_channels"] for row in rows} == {input_channels(train["input"])} == {6}
     for row in rows:

@@ -184,21 +184,23 @@ def test_inference_writes_a_bop_csv_that_the_evaluation_scores(data, tmp_path):
 
 
 def test_training_options_reach_the_card_and_inference(data, tmp_path, capsys):
-    """--input minmax (the paper's), and the offsets head on the xyzrel input with the twin minimum
-    and the cosine schedule: the model card records them, the cosine ends at 0, and inference reads
-    them back."""
+    """--input minmax (the paper's), and the offsets head on the xyzrel input with the twin minimum,
+    the cosine schedule and the bf16 step: the model card records them, the cosine ends at 0, and
+    inference reads them back."""
     r = train(data, tmp_path / "paper", "--epochs", "1", "--max-steps", "1", "--input", "minmax")
     assert r.returncode == 0, r.stderr[-3000:]
     card = json.loads((tmp_path / "paper" / "models" / "obj_000002" / "model.json").read_text())
     assert card["input"] == "minmax" and card["network"]["in_channels"] == 4 and "head" not in card["network"]
 
     r = train(data, tmp_path / "off", "--epochs", "2", "--max-steps", "2", "--head", "offsets", "--radial-twins",
-              "--pseudo-symmetries", "auto", "--schedule", "cosine", "--input", "xyzrel")
+              "--pseudo-symmetries", "auto", "--schedule", "cosine", "--input", "xyzrel",
+              "--precision", "bf16")
     assert r.returncode == 0, r.stderr[-3000:]
     m = tmp_path / "off" / "models" / "obj_000002"
     card = json.loads((m / "model.json").read_text())
     assert card["input"] == "xyzrel" and card["network"]["in_channels"] == 9 and card["network"]["head"] == "offsets"
     assert card["network"]["diameters_mm"] == [card["objects"]["2"]["diameter_mm"]]
+    assert card["config"]["precision"] == "bf16"
     hist = torch.load(m / "last.pt", map_location="cpu", weights_only=False)["history"]
     assert [h["lr"] for h in hist] == [pytest.approx(0.5e-3), 0.0]      # half a cosine over 2 x 2 steps
     csv = tmp_path / "res" / "dltpose_icbin-test.csv"
@@ -212,7 +214,8 @@ def test_training_options_reach_the_card_and_inference(data, tmp_path, capsys):
     for extra, message in ((["--head", "offsets", "--input", "minmax"], "needs --input xyz"),
                            (["--radial-twins"], "--pseudo-symmetries"),
                            (["--augment-set", "p_colr=1"], "unknown key(s) 'p_colr'"),
-                           (["--augment-set", "hue_deg=4", "--no-augment"], "give one of them")):
+                           (["--augment-set", "hue_deg=4", "--no-augment"], "give one of them"),
+                           (["--precision", "fp16"], "invalid choice: 'fp16'")):
         with pytest.raises(SystemExit) as e:
             train_main(["--data", str(data), *COMMON, "--out", str(tmp_path / "bad"), "--epochs", "1", *extra])
         assert e.value.code == 2 and message in capsys.readouterr().err

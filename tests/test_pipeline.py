@@ -467,6 +467,18 @@ def test_train_augment_set_reaches_the_command_and_the_hash_only_when_set(tmp_pa
         C.resolve(C.apply_overrides(base, ["train.augment_set=hue_deg=4", "train.augment=false"]))
 
 
+def test_train_precision_reaches_the_command_and_the_hash_only_when_not_fp32(tmp_path):
+    base = C.resolve(C.apply_overrides(C.load_preset("tiny"), ["device=cpu", "train.precision=fp32"]))
+    assert "precision" not in C.hashed_section(base, "train")         # runs made before the key keep their hashes
+    assert "--precision" not in _plan("train", base, tmp_path).steps[0].args
+    cfg = C.resolve(C.apply_overrides(base, ["train.precision=bf16"]))
+    args = list(_plan("train", cfg, tmp_path).steps[0].args)
+    assert args[args.index("--precision") + 1] == "bf16"
+    assert input_hashes(STAGES, cfg)["train"] != input_hashes(STAGES, base)["train"]
+    with pytest.raises(C.ConfigError, match="train.precision: 'fp16' is not one of fp32, bf16"):
+        C.apply_overrides(base, ["train.precision=fp16"])
+
+
 def test_nproc_per_node_launches_training_through_torchrun(tmp_path):
     cfg = C.resolve(C.apply_overrides(C.load_preset("tiny"), ["device=cpu", "train.nproc_per_node=2"]))
     step = _plan("train", cfg, tmp_path, resume=True).steps[0]

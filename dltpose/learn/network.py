@@ -283,9 +283,13 @@ class RadialNet(nn.Module):
         """Raw head output for every object: (B, in_channels, H, W) -> (B, n_objects, group_channels, H, W)
         (``group_channels`` = N_k + 3, or 3 N_k + 3 with the offsets head).
 
-        No activation is applied (``forward`` applies it to the selected group).
+        No activation is applied (``forward`` applies it to the selected group). The head runs in
+        float32 under any autocast: the radial maps are decimetres wanted to a fraction of a mm,
+        and bfloat16's 8-bit mantissa would round 1.5 dm to 1.2 mm.
         """
-        y = self.head(self.features(x))
+        f = self.features(x)
+        with torch.autocast(f.device.type, enabled=False):
+            y = self.head(f.float())
         b, _, h, w = y.shape
         return y.view(b, self.n_objects, self.group_channels, h, w)
 

@@ -3,7 +3,7 @@
     python -m dltpose.train --data DIR --dataset icbin [--split train_pbr] [--obj-ids 1,2 | --per-dataset]
         [--backbone resnet18] [--decoder-width W] [--min-visib 0.1] [--mix-images 8] [--epochs E] [--batch-size B] [--crop-size 128] [--input xyz|minmax] [--lr 1e-3]
         [--val-fraction 0.1] [--workers K] [--seed S] [--max-steps N] [--pretrained FILE.pth]
-        [--pseudo-symmetries auto|none|FILE.json] [--schedule plateau|cosine] [--no-augment | --augment-set KEY=VALUE ...]
+        [--pseudo-symmetries auto|none|FILE.json] [--schedule plateau|cosine] [--precision fp32|bf16] [--no-augment | --augment-set KEY=VALUE ...]
         [--curve-every SAMPLES] [--device auto|cpu|cuda[:N]] [--out RUN] [--resume]
 
 DIR is the folder given to ``datagen.render --out``: it holds ``DIR/DATASET/SPLIT/...`` (BOP
@@ -15,7 +15,8 @@ and ``tb/`` (TensorBoard: losses, learning rate, radial maps and the surface err
 the DLT makes from them).
 
 Training (paper Sec. 4): Adam at ``--lr``, ReduceLROnPlateau (factor 0.1) on the validation loss
-(or ``--schedule cosine``: half a cosine to 0 over all steps); inputs augmented by
+(or ``--schedule cosine``: half a cosine to 0 over all steps), in float32 or, with ``--precision
+bf16``, with the convolutions in bfloat16 (the weights stay float32); inputs augmented by
 :class:`dltpose.learn.augment.AugmentConfig` (``--augment-set`` changes its fields);
 loss λ1 L_R + λ2 L_C + λ3 L_P with (0.6, 0.2, 0.2) for asymmetric and pseudo-symmetric objects and
 (1, 0, 0) for symmetric ones (``--weights`` and ``--symmetric-weights`` override). Validation:
@@ -40,6 +41,7 @@ from dltpose.learn.augment import AugmentConfig
 from dltpose.learn.backbones import BACKBONES, pretrained_check
 from dltpose.learn.inputs import INPUT_MODES, XYZ_MODES
 from dltpose.learn.network import HEADS
+from dltpose.learn.precision import PRECISIONS
 from dltpose.train.loop import TrainConfig, train
 
 
@@ -90,6 +92,10 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
     ap.add_argument("--schedule", default="plateau", choices=("plateau", "cosine"),
                     help="plateau: ReduceLROnPlateau on the validation loss (--patience); cosine: from --lr to 0 "
                          "over all steps")
+    ap.add_argument("--precision", default="fp32", choices=PRECISIONS,
+                    help="fp32 (default) or bf16: the training step's convolutions in bfloat16 (torch.autocast; the "
+                         "head, losses, weights and optimiser stay float32, inference runs in float32): about 1.5x "
+                         "the samples/s on a CPU with AVX512-BF16 (python -m bench.train --precisions fp32,bf16)")
     ap.add_argument("--weights", type=float, nargs=3, default=[0.6, 0.2, 0.2], metavar=("L1", "L2", "L3"))
     ap.add_argument("--symmetric-weights", type=float, nargs=3, default=[1.0, 0.0, 0.0], metavar=("L1", "L2", "L3"))
     ap.add_argument("--no-augment", action="store_true")
@@ -138,7 +144,7 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
     cfg = TrainConfig(data=a.data, dataset=a.dataset, split=a.split, obj_ids=a.obj_ids, per_dataset=a.per_dataset,
                       backbone=a.backbone, decoder_width=a.decoder_width, min_visib=a.min_visib, mix_images=a.mix_images, epochs=a.epochs, batch_size=a.batch_size, crop_size=a.crop_size, input=a.input, head=a.head, lr=a.lr,
                       patience=a.patience, val_fraction=a.val_fraction, workers=a.workers, seed=a.seed,
-                      max_steps=a.max_steps, pretrained=a.pretrained, pseudo_symmetries=a.pseudo_symmetries, radial_twins=a.radial_twins, schedule=a.schedule,
+                      max_steps=a.max_steps, pretrained=a.pretrained, pseudo_symmetries=a.pseudo_symmetries, radial_twins=a.radial_twins, schedule=a.schedule, precision=a.precision,
                       weights=list(a.weights), symmetric_weights=list(a.symmetric_weights), augment=not a.no_augment, augment_set=augment_set, curve_every=a.curve_every, check_files=not a.skip_file_check, store_mb=a.store_mb,
                       device=a.device, out=a.out)
     return cfg, a.resume

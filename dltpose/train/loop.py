@@ -1,5 +1,6 @@
 """The training loop of the radial-map network(s): one network per object or one for the
-dataset, Adam with ReduceLROnPlateau on the validation loss, checkpoints and the model card after
+dataset, Adam with ReduceLROnPlateau on the validation loss (or a cosine decay), a float32 or
+bfloat16 training step (:mod:`dltpose.learn.precision`), checkpoints and the model card after
 every epoch, TensorBoard logs, exact resume (the sample order, augmentation and torch's random
 state derive from (seed, epoch)). The command is :mod:`dltpose.train.command`."""
 from __future__ import annotations
@@ -25,6 +26,7 @@ from dltpose.learn.inputs import input_channels
 from dltpose.learn.losses import LossWeights, nocs_affines_from_rotations, stack_affines, total_loss
 from dltpose.learn.model_card import KIND, ModelCard, ObjectCard
 from dltpose.learn.network import build_network, count_parameters, network_config
+from dltpose.learn.precision import channels_last, check_precision, cpu_has_bf16, place_model, step_autocast
 from dltpose.learn.samples import (ImageGroupedSampler, InstanceDataset, check_split_files, collate_batch,
                                    complete_scenes, load_object_specs)
 from dltpose.learn.splits import split_scene_ids
@@ -58,6 +60,7 @@ class TrainConfig:
     pseudo_symmetries: str = "none"
     radial_twins: bool = False                # L_R takes the minimum over the pseudo-symmetries too
     schedule: str = "plateau"                 # "plateau" (ReduceLROnPlateau) or "cosine" (per step, to 0)
+    precision: str = "fp32"                   # "fp32" or "bf16" (dltpose.learn.precision)
     weights: list[float] = field(default_factory=lambda: [0.6, 0.2, 0.2])
     symmetric_weights: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0])
     n_bins: int = 10
@@ -138,14 +141,15 @@ def loader_kwargs(cfg: TrainConfig, device: torch.device) -> dict:
                 persistent_workers=False, collate_fn=collate_batch)
 
 
-def _forward(model, batch, device, n_objects: int):
-    x = batch["input"].to(device, non_blocking=True)
+def _forward(model, batch, device, n_objects: int, precision: str = "fp32"):
+    x = channels_last(batch["input"].to(device, non_blocking=True), device)
     idx = batch["obj_index"].to(device) if n_objects > 1 else None
-    return model(x, idx)
+    with step_autocast(device, precision):
+        return model(x, idx)
 
 
-def _loss(model, batch, device, n_objects, weights, affines, n_bins, twins=None):
-    pred = _forward(model, batch, device, n_objects)
+def _loss(model, batch, device, n_objects, weights, affines, n_bins, twins=None, precision: str = "fp32"):
+    pred = _forward(model, batch, device, n_objects, precision)
     oi = batch["obj_index"]
     tgt = {k: batch[k].to(device, non_blocking=True) for k in ("radial", "nocs", "target_mask")}
     tw = None if twins is None else {k: v[oi].to(device) for k, v in twins.items()}
@@ -201,7 +205,7 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
                "decoder_width": cfg.decoder_width, "in_channels": input_channels(cfg.input)}
     if cfg.head != "radial":
         net_cfg.update(head=cfg.head, diameters_mm=[float(specs[o].info.diameter_mm) for o in obj_ids])
-    model = build_network({**net_cfg, "pretrained": cfg.pretrained} if cfg.pretrained else net_cfg).to(device)
+    model = place_model(build_network({**net_cfg, "pretrained": cfg.pretrained} if cfg.pretrained else net_cfg), device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sampler = RankSlice(ImageGroupedSampler(train_ds, shuffle=True, seed=cfg.seed, images_per_group=cfg.mix_images),
                         dist.rank, dist.world)
@@ -281,7 +285,7 @@ def train_model(cfg: TrainConfig, name: str, obj_ids: list[int], dist: Dist, dev
         for i, batch in enumerate(loader):
             if i >= steps:
                 break
-            loss, parts, _ = _loss(ddp, batch, device, n_obj, weights, affines, cfg.n_bins, twins)
+            loss, parts, _ = _loss(ddp, batch, device, n_obj, weights, affines, cfg.n_bins, twins, cfg.precision)
             check_finite(loss, step, "training loss", hint="lower --lr or check the data")
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -363,12 +367,16 @@ def train(cfg: TrainConfig, resume: bool = False) -> list[dict]:
     if not (dataset_dir / cfg.split).is_dir():
         raise DatasetNotFoundError(f"{dataset_dir / cfg.split} not found: --data is the folder given to "
                                    f"datagen.render --out, holding {cfg.dataset}/{cfg.split}/")
+    check_precision(cfg.precision)
     obj_ids = sorted(load_object_specs(dataset_dir, cfg.obj_ids))
     if cfg.check_files:
         # A corrupt frame stops the run here, with its name, not when an epoch reaches it and
         # after the run folder was made (every rank checks, so that none waits for a failed one).
         check_split_files(dataset_dir / cfg.split, progress=int(os.environ.get("RANK", "0")) == 0)
     dist, device = init_distributed(cfg.device)
+    if cfg.precision == "bf16" and device.type == "cpu" and dist.main and not cpu_has_bf16():
+        note("--precision bf16: this CPU has no bfloat16 instructions (AVX512-BF16 or AMX), so the step runs "
+             "emulated and slower than fp32; use --precision fp32 here")
     jobs = ([(runs.model_name(obj_ids, True), obj_ids)] if cfg.per_dataset
             else [(runs.model_name([o], False), [o]) for o in obj_ids])
     out = []
