@@ -362,10 +362,11 @@ def test_presets():
     assert 15 <= t["render_test"]["scenes"] * t["render_test"]["frames_per_scene"] <= 30
     assert t["render_test"]["seed"] != t["render_train"]["seed"]
     assert t["dataset"] == "icbin"                     # without a root: the printed rung, which learns on 2 cores
-    assert (t["train"]["backbone"], t["train"]["decoder_width"], t["train"]["crop_size"]) == ("resnet18-w0.5", 8, 64)
+    assert (t["train"]["backbone"], t["train"]["decoder_width"], t["train"]["crop_size"]) == ("resnet18-w0.5", 16, 64)
+    assert t["train"]["precision"] == "bf16"           # the same AR as float32 at this budget, faster (experiments.md)
     assert t["infer"]["oracle_masks"] is True
     samples = t["train"]["epochs"] * t["train"]["max_steps"] * t["train"]["batch_size"]
-    assert 5 * 60 <= samples / 100 <= 9 * 60           # at the measured ~100 samples/s of the training loop
+    assert 5 * 60 <= samples / 120 <= 9 * 60           # at the measured 120-130 samples/s of the training loop
     p = C.resolve(C.load_preset("paper"))
     assert (p["train"]["backbone"], p["train"]["batch_size"], p["detector"]["backbone"]) == ("resnet152", 32, "resnet50")
     assert 200 <= p["train"]["epochs"] <= 250 and p["infer"]["oracle_masks"] is False

@@ -9,8 +9,8 @@
 # curves"). With bop_path=ROOT holding IC-BIN's models the real models are used instead.
 #
 # Budget (2 cores, no GPU): assets ~10 s; 300 training frames at 320x240 with pyrender ~1.5 min;
-# 20 test frames ~15 s; training 2,750 steps of batch 16 of a half-width ResNet-18 at about 100
-# samples/s = ~7.5 min; inference with and without ICP on 20 frames ~1 min; evaluation of both
+# 20 test frames ~15 s; training 2,750 steps of batch 16 of a half-width ResNet-18 with a 16-wide
+# decoder in bfloat16 at about 120-130 samples/s = ~6-7 min; inference with and without ICP on 20 frames ~1 min; evaluation of both
 # CSVs ~1 min; the diagnosis ~2.5 min; report ~10 s. Oracle masks (the generator's ground-truth
 # visible masks) stand in for the detector, so no detector is trained.
 #
@@ -54,7 +54,8 @@ detector:                   # not trained here (infer.oracle_masks); CPU-sized f
 
 train:
   backbone: resnet18-w0.5   # a half-width ResNet-18: 2.6x the samples/s of resnet18 on 2 cores, the same curve per sample
-  decoder_width: 8
+  decoder_width: 16         # AR 0.696 against decoder 8's 0.626 without ICP at this budget (docs/experiments.md)
+  precision: bf16           # bfloat16 convolutions: the same AR as float32 (0.691), at ~1.4x the samples/s on AVX512-BF16
   crop_size: 64
   batch_size: 16
   epochs: 11
