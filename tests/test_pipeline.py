@@ -103,7 +103,8 @@ def test_full_run_records_config_log_scores(run_a):
     cfg = C.load_preset("tiny")
     saved = C.build_config(saved=run / "config.yaml")
     assert saved["train"]["epochs"] == 1 and saved["render_train"]["scenes"] == 2
-    assert saved["train"]["decoder_width"] == cfg["train"]["decoder_width"] == 8
+    assert saved["train"]["decoder_width"] == cfg["train"]["decoder_width"] == 16
+    assert saved["train"]["precision"] == cfg["train"]["precision"] == "bf16"
     # The log: one start/finish event per stage and the commands' own output.
     log = (run / "pipeline.log").read_text()
     for name in STAGE_NAMES[:3] + STAGE_NAMES[4:]:
