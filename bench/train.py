@@ -284,11 +284,13 @@ def main() -> None:
             ap.error(str(exc))
     device = torch.device(args.device)
     train, n_keypoints = load_train_preset(args.preset)
-    from dltpose.learn.precision import PRECISIONS
+    from dltpose.learn.precision import PRECISIONS, resolve_precision
     precisions = [p for p in (args.precisions or train["precision"]).split(",") if p]
     for p in precisions:
         if p not in PRECISIONS:
             ap.error(f"--precisions: unknown precision {p!r}; choose from {', '.join(PRECISIONS)}")
+    precisions = list(dict.fromkeys(resolve_precision(p, device) for p in precisions))    # "auto" as training makes it
+    train["precision"] = resolve_precision(train["precision"], device)
     data = None
     if args.data is not None:
         data = LoopData(train_config(train, args.data, args.dataset, args.device), device)

@@ -159,7 +159,8 @@ SCHEMA: dict[str, Any] = {
         "radial_twins": _bool(False, "L_R takes the minimum over the pseudo-symmetries too (needs pseudo_symmetries)"),
         "schedule": _str("plateau", ("plateau", "cosine"), "learning-rate schedule: plateau (patience) or cosine"),
         "precision": Key("fp32", (str,), choices=PRECISIONS, hash_default=False,
-                         help="fp32 or bf16: the training step's convolutions in bfloat16 (dltpose.train --precision)"),
+                         help="fp32, bf16 (the training step's convolutions in bfloat16) or auto (bf16 where the "
+                              "CPU or GPU has bfloat16 arithmetic; dltpose.train --precision)"),
         "seed": _int(0, 0),
         "workers": _int(0, 0, "DataLoader worker processes", hashed=False),
         "store_mb": _float(2048.0, 0.0, "MiB of decoded crop windows kept per dataset (and worker); the same "

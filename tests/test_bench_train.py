@@ -4,7 +4,10 @@ import math
 
 from conftest import run_module
 
+import torch
+
 from dltpose.learn.inputs import input_channels
+from dltpose.learn.precision import resolve_precision
 from pipelines.config import load_preset
 
 
@@ -28,7 +31,7 @@ def test_bench_train_with_data_reports_loop_over_compute(tiny_split):
         assert (row["backbone"], row["crop"], row["decoder_width"], row["batch"]) == (
             train["backbone"], train["crop_size"], str(train["decoder_width"]), train["batch_size"])
         assert row["n_objects"] == 2    # per_dataset: both IC-BIN objects
-        assert row["precision"] == train["precision"]
+        assert row["precision"] == resolve_precision(train["precision"], torch.device("cpu"))   # "auto" resolved
     # the input the network is given has the channels of the preset's encoding (xyz: 6)
     assert {row["in_channels"] for row in rows} == {input_channels(train["input"])} == {6}
     for row in rows:

@@ -9,7 +9,8 @@ import torch
 from dltpose.errors import DltposeError
 from dltpose.learn.losses import LossWeights, total_loss
 from dltpose.learn.network import RadialNet
-from dltpose.learn.precision import PRECISIONS, channels_last, check_precision, place_model, step_autocast
+from dltpose.learn.precision import (PRECISIONS, channels_last, check_precision, place_model, resolve_precision,
+                                     step_autocast)
 
 CPU = torch.device("cpu")
 
@@ -22,10 +23,21 @@ def _net(head="radial", seed=0):
 
 
 def test_precisions_and_the_unknown_one():
-    assert PRECISIONS == ("fp32", "bf16")
+    assert PRECISIONS == ("fp32", "bf16", "auto")
     assert check_precision("bf16") == "bf16"
-    with pytest.raises(DltposeError, match="'fp16'.*fp32, bf16"):
+    with pytest.raises(DltposeError, match="'fp16'.*fp32, bf16, auto"):
         check_precision("fp16")
+    with pytest.raises(DltposeError, match="resolved precision"):
+        step_autocast(CPU, "auto")
+
+
+def test_auto_is_bf16_only_where_the_cpu_has_bfloat16(monkeypatch):
+    import dltpose.learn.precision as P
+    assert resolve_precision("fp32", CPU) == "fp32" and resolve_precision("bf16", CPU) == "bf16"
+    for has, want in ((True, "bf16"), (False, "fp32")):
+        monkeypatch.setattr(P, "cpu_has_bf16", lambda: has)
+        assert resolve_precision("auto", CPU) == want
+    assert resolve_precision("auto", torch.device("meta")) == "fp32"
 
 
 def test_channels_last_changes_the_layout_not_the_outputs():

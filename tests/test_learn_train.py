@@ -187,10 +187,12 @@ def test_training_options_reach_the_card_and_inference(data, tmp_path, capsys):
     """--input minmax (the paper's), and the offsets head on the xyzrel input with the twin minimum,
     the cosine schedule and the bf16 step: the model card records them, the cosine ends at 0, and
     inference reads them back."""
-    r = train(data, tmp_path / "paper", "--epochs", "1", "--max-steps", "1", "--input", "minmax")
+    r = train(data, tmp_path / "paper", "--epochs", "1", "--max-steps", "1", "--input", "minmax", "--precision", "auto")
     assert r.returncode == 0, r.stderr[-3000:]
     card = json.loads((tmp_path / "paper" / "models" / "obj_000002" / "model.json").read_text())
     assert card["input"] == "minmax" and card["network"]["in_channels"] == 4 and "head" not in card["network"]
+    from dltpose.learn.precision import resolve_precision
+    assert card["config"]["precision"] == resolve_precision("auto", torch.device("cpu")) != "auto"   # the one used
 
     r = train(data, tmp_path / "off", "--epochs", "2", "--max-steps", "2", "--head", "offsets", "--radial-twins",
               "--pseudo-symmetries", "auto", "--schedule", "cosine", "--input", "xyzrel",

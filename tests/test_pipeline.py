@@ -104,7 +104,7 @@ def test_full_run_records_config_log_scores(run_a):
     saved = C.build_config(saved=run / "config.yaml")
     assert saved["train"]["epochs"] == 1 and saved["render_train"]["scenes"] == 2
     assert saved["train"]["decoder_width"] == cfg["train"]["decoder_width"] == 16
-    assert saved["train"]["precision"] == cfg["train"]["precision"] == "bf16"
+    assert saved["train"]["precision"] == cfg["train"]["precision"] == "auto"
     # The log: one start/finish event per stage and the commands' own output.
     log = (run / "pipeline.log").read_text()
     for name in STAGE_NAMES[:3] + STAGE_NAMES[4:]:
@@ -364,7 +364,7 @@ def test_presets():
     assert t["render_test"]["seed"] != t["render_train"]["seed"]
     assert t["dataset"] == "icbin"                     # without a root: the printed rung, which learns on 2 cores
     assert (t["train"]["backbone"], t["train"]["decoder_width"], t["train"]["crop_size"]) == ("resnet18-w0.5", 16, 64)
-    assert t["train"]["precision"] == "bf16"           # the same AR as float32 at this budget, faster (experiments.md)
+    assert t["train"]["precision"] == "auto"           # bf16 where the CPU has it: the same AR as float32, faster
     assert t["infer"]["oracle_masks"] is True
     samples = t["train"]["epochs"] * t["train"]["max_steps"] * t["train"]["batch_size"]
     assert 5 * 60 <= samples / 120 <= 9 * 60           # at the measured 120-130 samples/s of the training loop
@@ -477,7 +477,8 @@ def test_train_precision_reaches_the_command_and_the_hash_only_when_not_fp32(tmp
     args = list(_plan("train", cfg, tmp_path).steps[0].args)
     assert args[args.index("--precision") + 1] == "bf16"
     assert input_hashes(STAGES, cfg)["train"] != input_hashes(STAGES, base)["train"]
-    with pytest.raises(C.ConfigError, match="train.precision: 'fp16' is not one of fp32, bf16"):
+    assert "--precision" in _plan("train", C.resolve(C.apply_overrides(base, ["train.precision=auto"])), tmp_path).steps[0].args
+    with pytest.raises(C.ConfigError, match="train.precision: 'fp16' is not one of fp32, bf16, auto"):
         C.apply_overrides(base, ["train.precision=fp16"])
 
 

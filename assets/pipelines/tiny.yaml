@@ -55,7 +55,7 @@ detector:                   # not trained here (infer.oracle_masks); CPU-sized f
 train:
   backbone: resnet18-w0.5   # a half-width ResNet-18: 2.6x the samples/s of resnet18 on 2 cores, the same curve per sample
   decoder_width: 16         # AR 0.696 against decoder 8's 0.626 without ICP at this budget (docs/experiments.md)
-  precision: bf16           # bfloat16 convolutions: the same AR as float32 (0.691), at ~1.4x the samples/s on AVX512-BF16
+  precision: auto           # bfloat16 convolutions where the CPU has AVX512-BF16/AMX: the same AR as float32 (0.691 / 0.696), 1.3x the samples/s
   crop_size: 64
   batch_size: 16
   epochs: 11

@@ -3,7 +3,7 @@
     python -m dltpose.train --data DIR --dataset icbin [--split train_pbr] [--obj-ids 1,2 | --per-dataset]
         [--backbone resnet18] [--decoder-width W] [--min-visib 0.1] [--mix-images 8] [--epochs E] [--batch-size B] [--crop-size 128] [--input xyz|minmax] [--lr 1e-3]
         [--val-fraction 0.1] [--workers K] [--seed S] [--max-steps N] [--pretrained FILE.pth]
-        [--pseudo-symmetries auto|none|FILE.json] [--schedule plateau|cosine] [--precision fp32|bf16] [--no-augment | --augment-set KEY=VALUE ...]
+        [--pseudo-symmetries auto|none|FILE.json] [--schedule plateau|cosine] [--precision fp32|bf16|auto] [--no-augment | --augment-set KEY=VALUE ...]
         [--curve-every SAMPLES] [--device auto|cpu|cuda[:N]] [--out RUN] [--resume]
 
 DIR is the folder given to ``datagen.render --out``: it holds ``DIR/DATASET/SPLIT/...`` (BOP
@@ -93,9 +93,10 @@ def parse_args(argv: Sequence[str] | None) -> tuple[TrainConfig, bool]:
                     help="plateau: ReduceLROnPlateau on the validation loss (--patience); cosine: from --lr to 0 "
                          "over all steps")
     ap.add_argument("--precision", default="fp32", choices=PRECISIONS,
-                    help="fp32 (default) or bf16: the training step's convolutions in bfloat16 (torch.autocast; the "
-                         "head, losses, weights and optimiser stay float32, inference runs in float32): about 1.5x "
-                         "the samples/s on a CPU with AVX512-BF16 (python -m bench.train --precisions fp32,bf16)")
+                    help="fp32 (default), bf16 or auto: bf16 runs the training step's convolutions in bfloat16 "
+                         "(torch.autocast; the head, losses, weights and optimiser stay float32, inference runs in "
+                         "float32): about 1.3x the samples/s on a CPU with AVX512-BF16 (python -m bench.train "
+                         "--precisions fp32,bf16); auto is bf16 where the CPU or GPU has bfloat16 arithmetic, else fp32")
     ap.add_argument("--weights", type=float, nargs=3, default=[0.6, 0.2, 0.2], metavar=("L1", "L2", "L3"))
     ap.add_argument("--symmetric-weights", type=float, nargs=3, default=[1.0, 0.0, 0.0], metavar=("L1", "L2", "L3"))
     ap.add_argument("--no-augment", action="store_true")

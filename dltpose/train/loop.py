@@ -9,7 +9,7 @@ import math
 import os
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +26,8 @@ from dltpose.learn.inputs import input_channels
 from dltpose.learn.losses import LossWeights, nocs_affines_from_rotations, stack_affines, total_loss
 from dltpose.learn.model_card import KIND, ModelCard, ObjectCard
 from dltpose.learn.network import build_network, count_parameters, network_config
-from dltpose.learn.precision import channels_last, check_precision, cpu_has_bf16, place_model, step_autocast
+from dltpose.learn.precision import (channels_last, check_precision, cpu_has_bf16, place_model, resolve_precision,
+                                     step_autocast)
 from dltpose.learn.samples import (ImageGroupedSampler, InstanceDataset, check_split_files, collate_batch,
                                    complete_scenes, load_object_specs)
 from dltpose.learn.splits import split_scene_ids
@@ -60,7 +61,7 @@ class TrainConfig:
     pseudo_symmetries: str = "none"
     radial_twins: bool = False                # L_R takes the minimum over the pseudo-symmetries too
     schedule: str = "plateau"                 # "plateau" (ReduceLROnPlateau) or "cosine" (per step, to 0)
-    precision: str = "fp32"                   # "fp32" or "bf16" (dltpose.learn.precision)
+    precision: str = "fp32"                   # "fp32", "bf16" or "auto" (dltpose.learn.precision)
     weights: list[float] = field(default_factory=lambda: [0.6, 0.2, 0.2])
     symmetric_weights: list[float] = field(default_factory=lambda: [1.0, 0.0, 0.0])
     n_bins: int = 10
@@ -374,6 +375,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> list[dict]:
         # after the run folder was made (every rank checks, so that none waits for a failed one).
         check_split_files(dataset_dir / cfg.split, progress=int(os.environ.get("RANK", "0")) == 0)
     dist, device = init_distributed(cfg.device)
+    cfg = replace(cfg, precision=resolve_precision(cfg.precision, device))     # the model card records the one used
     if cfg.precision == "bf16" and device.type == "cpu" and dist.main and not cpu_has_bf16():
         note("--precision bf16: this CPU has no bfloat16 instructions (AVX512-BF16 or AMX), so the step runs "
              "emulated and slower than fp32; use --precision fp32 here")
