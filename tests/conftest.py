@@ -74,6 +74,19 @@ def no_bop_path(monkeypatch):
     monkeypatch.delenv("BOP_PATH", raising=False)
 
 
+def one_sample_targets(size: int = 64) -> tuple[dict, "torch.Tensor"]:
+    """The hand-made training targets of one (1, ., size, size) sample for the fit-one-sample
+    tests: four smooth radial maps (dm) and three NOCS maps on a disc-shaped target mask, and the
+    asymmetric object's loss weights (1, 3)."""
+    import torch
+    from dltpose.learn.losses import LossWeights
+    yy, xx = torch.meshgrid(torch.linspace(0, 1, size), torch.linspace(0, 1, size), indexing="ij")
+    mask = ((yy - 0.5) ** 2 + (xx - 0.5) ** 2 < 0.12)[None, None]
+    batch = {"radial": torch.stack([1 + xx, 2 - yy, 1 + xx * yy, torch.full_like(xx, 0.5)])[None],
+             "nocs": torch.stack([xx, yy, 1 - xx])[None], "target_mask": mask}
+    return batch, LossWeights.for_object(False).as_tensor()[None]
+
+
 def run_module(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
     """Run ``python -m ARGS`` in the repository, capturing output."""
     e = dict(os.environ)

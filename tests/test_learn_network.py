@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from conftest import one_sample_targets
 import torchvision
 
 from dltpose.learn.losses import (LossWeights, hard_bins, nocs_affines_from_rotations, nocs_loss,
@@ -361,11 +362,7 @@ def test_overfit_one_sample():
     torch.manual_seed(0)
     net = RadialNet(n_keypoints=4, backbone="resnet18")
     x = torch.randn(1, 4, 64, 64)
-    yy, xx = torch.meshgrid(torch.linspace(0, 1, 64), torch.linspace(0, 1, 64), indexing="ij")
-    mask = ((yy - 0.5) ** 2 + (xx - 0.5) ** 2 < 0.12)[None, None]
-    batch = {"radial": torch.stack([1 + xx, 2 - yy, 1 + xx * yy, torch.full_like(xx, 0.5)])[None],
-             "nocs": torch.stack([xx, yy, 1 - xx])[None], "target_mask": mask}
-    w = LossWeights.for_object(False).as_tensor()[None]
+    batch, w = one_sample_targets()
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     losses = []
     for _ in range(30):

@@ -5,9 +5,10 @@ import math
 
 import pytest
 import torch
+from conftest import one_sample_targets
 
 from dltpose.errors import DltposeError
-from dltpose.learn.losses import LossWeights, total_loss
+from dltpose.learn.losses import total_loss
 from dltpose.learn.network import RadialNet
 from dltpose.learn.precision import (PRECISIONS, channels_last, check_precision, place_model, resolve_precision,
                                      step_autocast)
@@ -88,11 +89,7 @@ def test_bf16_training_step_learns_one_sample():
     """The bf16 step's gradients reach float32 weights: 30 steps fit one sample as float32 does."""
     net = place_model(_net(), CPU).train()
     x = channels_last(torch.randn(1, 6, 64, 64, generator=torch.Generator().manual_seed(3)), CPU)
-    yy, xx = torch.meshgrid(torch.linspace(0, 1, 64), torch.linspace(0, 1, 64), indexing="ij")
-    mask = ((yy - 0.5) ** 2 + (xx - 0.5) ** 2 < 0.12)[None, None]
-    batch = {"radial": torch.stack([1 + xx, 2 - yy, 1 + xx * yy, torch.full_like(xx, 0.5)])[None],
-             "nocs": torch.stack([xx, yy, 1 - xx])[None], "target_mask": mask}
-    w = LossWeights.for_object(False).as_tensor()[None]
+    batch, w = one_sample_targets()
     opt = torch.optim.Adam(net.parameters(), lr=3e-3)
     losses = []
     for _ in range(30):
